@@ -1,0 +1,174 @@
+"""Writers: a batch of trajectories in, a batch of 28x28 images and traced tip paths out.
+
+DESIGN decision 2.  Every writer validates and clips the trajectory (eq. 4 bounds), traces the
+pen tip (``trace``: the backend's job), deposits ink along the traced path with the shared
+:class:`~sim.brush.BrushModel`, captures the board and applies the shared camera pipeline
+W(.) (:class:`~sim.camera.Camera`).  Backends:
+
+* ``fast`` (:class:`FastWriter`): batched and vectorised; the arm's tracking behaviour is a
+  :class:`TrackingModel` calibrated from the arm.
+* ``arm``: the pybullet arm in ``sim.arm`` (imported lazily: pybullet is not needed for the
+  fast writer).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numba
+import numpy as np
+
+from sim.brush import BrushModel, _render_path
+from sim.camera import Camera, _w_core, ink_to_capture
+from sim.trajectory import N_P, as_batch, clip_to_bounds
+
+
+@dataclass
+class WriteResult:
+    images: np.ndarray  # [B, 1, 28, 28] float32 in [0, 1], white ink on black (W output)
+    tip_paths: np.ndarray  # [B, M, 3] traced tip (x, y, e) in paper units; e > 0 on the board
+    reached: np.ndarray  # [B, N_p] bool: waypoint reached without clamping to the workspace
+    empty: np.ndarray  # [B] bool: no ink on the board (image all zeros)
+    captures: np.ndarray | None = None  # [B, H, W] camera captures before W (if kept)
+
+
+class Writer:
+    """Template of every writer: ``write = W(capture(ink(trace(clip(xi)))))``."""
+
+    name = "writer"
+
+    def __init__(self, brush: BrushModel | None = None, camera: Camera | None = None,
+                 n_points: int = N_P, keep_captures: bool = False):
+        self.brush = brush or BrushModel()
+        self.camera = camera or Camera()
+        self.n_points = n_points
+        self.keep_captures = keep_captures
+
+    def trace(self, xi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Clipped trajectories ``[B, N_p, 3]`` -> (tip paths ``[B, M, 3]``, reached ``[B, N_p]``)."""
+        raise NotImplementedError
+
+    def capture(self, tip_paths: np.ndarray) -> np.ndarray:
+        """Tip paths -> camera captures ``[B, H, W]`` (1 = white board)."""
+        return ink_to_capture(self.brush.render(tip_paths))
+
+    def images(self, tip_paths: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """Tip paths -> (W images, empty mask, captures or None)."""
+        caps = self.capture(tip_paths)
+        images, empty = self.camera(caps)
+        return images, empty, caps if self.keep_captures else None
+
+    def write(self, xi) -> WriteResult:
+        xi = clip_to_bounds(as_batch(xi, self.n_points))
+        paths, reached = self.trace(xi)
+        images, empty, caps = self.images(paths)
+        return WriteResult(images, paths, reached, empty, caps)
+
+    def close(self):
+        pass
+
+
+@dataclass(frozen=True)
+class TrackingModel:
+    """How the pen tip follows the commanded waypoints (the fast writer's model of the arm).
+
+    The commanded path is the polyline through the waypoints, sampled ``substeps`` times per
+    segment; the tip follows it through a first-order lag per sample,
+    ``q_k = q_{k-1} + (1 - lag) * (target_k - q_{k-1})``, which rounds corners the way a
+    position-controlled arm does; the brush's press (effective pressure) lags with
+    ``pressure_lag``.  ``lag = pressure_lag = 0`` traces the polyline exactly.  The defaults
+    are overwritten by the calibration against the arm (``sim.arm.calibrate``).
+    """
+
+    substeps: int = 8
+    lag: float = 0.0
+    pressure_lag: float = 0.0
+
+    def __post_init__(self):
+        if self.substeps < 1:
+            raise ValueError(f"TrackingModel.substeps must be >= 1; got {self.substeps}")
+        for name in ("lag", "pressure_lag"):
+            if not 0.0 <= getattr(self, name) < 1.0:
+                raise ValueError(f"TrackingModel.{name} must lie in [0, 1); got {getattr(self, name)}")
+
+    @property
+    def exact(self) -> bool:
+        return self.lag == 0.0 and self.pressure_lag == 0.0
+
+    def follow(self, waypoints: np.ndarray) -> np.ndarray:
+        """Waypoints ``[B, N, 3]`` of (x, y, e) -> traced path ``[B, M, 3]``."""
+        if self.exact:
+            return waypoints
+        b, n, _ = waypoints.shape
+        s = self.substeps
+        t = (np.arange(s, dtype=np.float32) + 1.0) / s  # samples along each segment
+        a = waypoints[:, :-1, None, :]
+        d = (waypoints[:, 1:] - waypoints[:, :-1])[:, :, None, :]
+        targets = (a + t[None, None, :, None] * d).reshape(b, (n - 1) * s, 3)
+        gain = np.array([1 - self.lag, 1 - self.lag, 1 - self.pressure_lag], dtype=np.float32)
+        out = np.empty((b, (n - 1) * s + 1, 3), dtype=np.float32)
+        q = waypoints[:, 0].copy()
+        out[:, 0] = q
+        for k in range(targets.shape[1]):  # a loop over time, vectorised over the batch
+            q += gain * (targets[:, k] - q)
+            out[:, k + 1] = q
+        return out
+
+
+class FastWriter(Writer):
+    """Vectorised writer: no physics, the arm's tracking replaced by a calibrated model."""
+
+    name = "fast"
+
+    def __init__(self, brush: BrushModel | None = None, camera: Camera | None = None,
+                 tracking: TrackingModel | None = None, n_points: int = N_P,
+                 keep_captures: bool = False):
+        super().__init__(brush, camera, n_points, keep_captures)
+        self.tracking = tracking or TrackingModel()
+
+    def trace(self, xi):
+        waypoints = xi.copy()
+        waypoints[..., 2] = self.brush.effective_pressure(xi[..., 2])
+        paths = self.tracking.follow(waypoints)
+        return paths, np.ones(xi.shape[:2], dtype=np.bool_)
+
+    def images(self, tip_paths):
+        if self.keep_captures:
+            return super().images(tip_paths)
+        # fused: ink, capture and W(.) per numeral in one reused board buffer (the ideal
+        # camera's inversion and W's inversion cancel); identical to the unfused path
+        b = self.brush
+        out = np.zeros((tip_paths.shape[0], 1, self.camera.size, self.camera.size), np.float32)
+        empty = np.zeros(tip_paths.shape[0], dtype=np.bool_)
+        _write_fused(np.ascontiguousarray(tip_paths, dtype=np.float32), out, empty, b.r0, b.r1,
+                     b.px_per_unit, b.margin, b.board_px, *self.camera.params)
+        return out, empty, None
+
+
+@numba.njit(cache=True, nogil=True)
+def _write_fused(paths, out, empty, r0, r1, s, margin, board_px, threshold, floor, box, com_target):
+    ink = np.zeros((board_px, board_px), dtype=np.float32)
+    touched = np.empty(4, dtype=np.int64)
+    for b in range(paths.shape[0]):
+        touched[0] = board_px
+        touched[1] = -1
+        touched[2] = board_px
+        touched[3] = -1
+        _render_path(paths[b], ink, r0, r1, s, margin, touched)
+        if not _w_core(ink, out[b, 0], threshold, floor, box, com_target,
+                       touched[0], touched[1], touched[2], touched[3]):
+            empty[b] = True
+        ink[touched[0]:touched[1] + 1, touched[2]:touched[3] + 1] = 0.0  # clean for the next
+
+
+WRITERS = ("fast", "arm")
+
+
+def make_writer(name: str = "fast", **kwargs) -> Writer:
+    """Writer by name: ``fast`` or ``arm`` (keyword arguments go to its constructor)."""
+    if name == "fast":
+        return FastWriter(**kwargs)
+    if name == "arm":
+        from sim.arm import ArmWriter  # pybullet only when asked for
+
+        return ArmWriter(**kwargs)
+    raise ValueError(f"unknown writer {name!r}; choose one of {', '.join(WRITERS)}")
