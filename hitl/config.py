@@ -1,0 +1,164 @@
+"""Hyperparameters of Algorithms 1 and 2 (paper 000, section IV-A) in one dataclass, and the
+small machinery that overrides any dataclass from a TOML/JSON file and the command line.
+
+Paper defaults: ``T=800, H=500, S=10, K=10, N=64, N_p=6, Sigma=I``.  Where the paper is weak we
+default to a better variant and keep the faithful one selectable (``HitlConfig.paper()``):
+
+* ``alpha="delayed"``: eq. 13's ``alpha = i/T`` gives weight 0.6 to an *untrained* H at
+  i = H = 500 (H learns only from then on), so G follows a random network for hundreds of
+  iterations; ``delayed`` keeps alpha = 0 until H starts and ramps it to 1 at T.
+* ``reward_scale="standardized"``: eq. 12 adds D's probability (0..1) to H's unbounded logit;
+  we z-score each reward within the run's batch first, so alpha really sets their weights.
+* ``baseline="mean"``: eq. 11 has no baseline; the batch-mean baseline cuts the variance of
+  the policy gradient (REINFORCE with a baseline) at no cost in bias to speak of.
+* ``h_steps=20, h_replay=True``: Algorithm 1 takes one Adam step on the K new pairs each time
+  (30 steps in a whole run); we take 20 steps on minibatches of every answer so far.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import tomllib
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any, get_type_hints
+
+
+class ConfigError(ValueError):
+    """A configuration file or override that names an unknown field or a bad value."""
+
+
+@dataclass
+class HitlConfig:
+    T: int = 800  # iterations of Algorithm 2
+    H: int = 500  # iteration at which human-machine interaction starts
+    S: int = 10  # interval between human selections
+    K: int = 10  # pairs shown per selection round (Algorithm 1)
+    N: int = 64  # batch size: numerals written per iteration
+    N_p: int = 6  # trajectory points (eq. 4)
+    Sigma: float = 1.0  # policy covariance Sigma = Sigma * I (paper: identity)
+    z_dim: int = 10  # G's input noise
+    lr_G: float = 1e-3
+    lr_D: float = 2e-4
+    lr_H: float = 1e-3
+    d_steps: int = 2  # D trained more often than G (section III-C, method 3)
+    real_label_lo: float = 0.7  # label smoothing (section III-C, method 2)
+    real_label_hi: float = 1.2
+    fake_label_lo: float = 0.0
+    fake_label_hi: float = 0.3
+    alpha: str = "delayed"  # "paper" (eq. 13: i/T) or "delayed" (0 until H, then to 1 at T)
+    reward_scale: str = "standardized"  # "paper" (raw H and D) or "standardized"
+    baseline: str = "mean"  # "none" (eq. 11) or "mean"
+    h_steps: int = 20  # Adam steps on H per selection round (paper: 1)
+    h_batch: int = 64  # minibatch of answered pairs per H step
+    h_replay: bool = True  # train H on every answer so far (paper: only the K new ones)
+    selection: str = "random"  # "random" (Algorithm 1, line 5) or "active" (ensemble disagreement)
+    ensemble: int = 1  # preference networks per run (>= 2 for active selection)
+    writer: str = "fast"  # "fast" or "arm"
+    checkpoint_every: int = 50
+    seed: int = 0
+
+    def __post_init__(self):
+        self.validate()
+
+    def validate(self):
+        choices = dict(alpha=("paper", "delayed"), reward_scale=("paper", "standardized"),
+                       baseline=("none", "mean"), selection=("random", "active"), writer=("fast", "arm"))
+        for name, ok in choices.items():
+            if getattr(self, name) not in ok:
+                raise ConfigError(f"{name} must be one of {', '.join(ok)}; got {getattr(self, name)!r}")
+        for name in ("T", "S", "K", "N", "N_p", "z_dim", "d_steps", "h_steps", "h_batch", "ensemble",
+                     "checkpoint_every"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name} must be >= 1; got {getattr(self, name)}")
+        if not 0 <= self.H < self.T:
+            raise ConfigError(f"H must satisfy 0 <= H < T; got H={self.H}, T={self.T}")
+        if 2 * self.K > self.N:
+            raise ConfigError(f"K={self.K} pairs without replacement need N >= 2K; got N={self.N}")
+        if self.Sigma <= 0:
+            raise ConfigError(f"Sigma must be positive; got {self.Sigma}")
+        if self.selection == "active" and self.ensemble < 2:
+            raise ConfigError("active selection needs an ensemble of at least 2 preference networks")
+
+    @classmethod
+    def paper(cls, **overrides) -> "HitlConfig":
+        """The faithful variant of paper 000 (eq. 11-13, Algorithm 1 as printed)."""
+        base = dict(alpha="paper", reward_scale="paper", baseline="none", h_steps=1, h_replay=False)
+        return cls(**{**base, **overrides})
+
+    @property
+    def queries_per_run(self) -> int:
+        """Pairs asked per run: K per round, rounds at i > H with i mod S = 0."""
+        return self.K * len([i for i in range(self.T) if i > self.H and i % self.S == 0])
+
+
+def _coerce(cls, name, value):
+    hints = get_type_hints(cls)
+    t = hints[name]
+    try:
+        if t is bool and isinstance(value, str):
+            if value.lower() in ("1", "true", "yes", "on"):
+                return True
+            if value.lower() in ("0", "false", "no", "off"):
+                return False
+            raise ValueError(value)
+        if t in (int, float, str, bool):
+            if t is int and isinstance(value, float) and not value.is_integer():
+                raise ValueError(value)
+            return t(value)
+        return value
+    except (TypeError, ValueError):
+        raise ConfigError(f"field {name!r} of {cls.__name__} expects {t.__name__}; got {value!r}") from None
+
+
+def from_mapping(cls, mapping: dict[str, Any], base=None):
+    """Build ``cls`` from a mapping, naming any unknown field."""
+    known = {f.name for f in fields(cls)}
+    unknown = set(mapping) - known
+    if unknown:
+        raise ConfigError(f"unknown field(s) for {cls.__name__}: {', '.join(sorted(unknown))}; "
+                          f"known: {', '.join(sorted(known))}")
+    values = dataclasses.asdict(base) if base is not None else {}
+    values.update({k: _coerce(cls, k, v) for k, v in mapping.items()})
+    try:
+        return cls(**values)
+    except TypeError as exc:
+        raise ConfigError(str(exc)) from None
+
+
+def load_file(path) -> dict[str, Any]:
+    path = Path(path)
+    if not path.exists():
+        raise ConfigError(f"config file not found: {path}")
+    try:
+        if path.suffix == ".json":
+            return json.loads(path.read_text())
+        return tomllib.loads(path.read_text())
+    except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise ConfigError(f"{path}: {exc}") from None
+
+
+def add_dataclass_args(parser: argparse.ArgumentParser, cls, prefix: str = "") -> None:
+    """One ``--field`` option per dataclass field (default None: 'not given')."""
+    for f in fields(cls):
+        parser.add_argument(f"--{prefix}{f.name}", dest=f"{prefix}{f.name}", default=None,
+                            help=f"{cls.__name__}.{f.name} (default {f.default!r})")
+
+
+def resolve(cls, args: argparse.Namespace, section: str | None = None, prefix: str = "", base=None):
+    """Defaults < config file (``args.config``, optional ``[section]``) < command line."""
+    mapping: dict[str, Any] = {}
+    cfg_path = getattr(args, "config", None)
+    if cfg_path:
+        data = load_file(cfg_path)
+        if section is not None:
+            data = data.get(section, {})
+            if not isinstance(data, dict):
+                raise ConfigError(f"{cfg_path}: [{section}] must be a table")
+        mapping.update(data)
+    for f in fields(cls):
+        v = getattr(args, f"{prefix}{f.name}", None)
+        if v is not None:
+            mapping[f.name] = v
+    return from_mapping(cls, mapping, base=base)

@@ -1,0 +1,272 @@
+"""The comparison log (DESIGN decision 6): every answer, committed the moment it is given.
+
+SQLite from the standard library in WAL mode with ``synchronous=FULL``: one committed row per
+answer, so nothing a person answered is lost to a crash, a SIGKILL or Ctrl-C.  A row holds who
+answered, which run, numeral, iteration and pair (k), both images as 8-bit PNG (exactly what
+was shown: the learner trains on the same quantised images, so a replay is bit-identical), the
+raw trajectories, the answer and its mu, the source (oracle / human / replay) and the time.
+
+Sources built on the log:
+
+* :class:`LoggedSource` wraps any feedback source: a query already in the log (same run,
+  iteration and k) is answered from the log — that is how an interrupted session resumes
+  without asking again; a new query is asked and committed before the learner sees it.
+* :class:`ReplaySource` answers only from the log and checks that the images it is asked about
+  are the logged ones — retraining from a log without asking anyone.
+"""
+from __future__ import annotations
+
+import json
+import sqlite3
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import cv2
+import numpy as np
+
+from hitl.feedback import Answer, FeedbackSource, Query, answer_all
+
+SCHEMA_VERSION = 1
+APPLICATION = "writing-lab comparison log"
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS answers (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    run TEXT NOT NULL,
+    user TEXT NOT NULL,
+    numeral INTEGER NOT NULL,
+    iteration INTEGER NOT NULL,
+    k INTEGER NOT NULL,
+    left_png BLOB NOT NULL,
+    right_png BLOB NOT NULL,
+    left_traj BLOB,
+    right_traj BLOB,
+    answer TEXT NOT NULL CHECK (answer IN ('left', 'right', 'both', 'neither')),
+    mu REAL,
+    source TEXT NOT NULL,
+    answered_at REAL NOT NULL,
+    extra TEXT,
+    UNIQUE (run, iteration, k)
+);
+CREATE INDEX IF NOT EXISTS answers_by_user ON answers (user, run);
+"""
+
+
+class LogError(RuntimeError):
+    """A log file that is corrupt, foreign, of another schema version, or lacks an answer."""
+
+
+def quantize(image) -> np.ndarray:
+    """What a screen shows and the log keeps: 8-bit grey levels, back to float32 [1, 28, 28]."""
+    a = np.asarray(image, dtype=np.float32).reshape(-1, 28, 28)[:1]
+    return (np.round(np.clip(a, 0, 1) * 255) / 255).astype(np.float32)
+
+
+def image_to_png(image) -> bytes:
+    a = np.round(np.clip(np.asarray(image, np.float32).reshape(28, 28), 0, 1) * 255).astype(np.uint8)
+    ok, buf = cv2.imencode(".png", a)
+    if not ok:  # pragma: no cover - cv2 encodes any uint8 image
+        raise LogError("PNG encoding failed")
+    return buf.tobytes()
+
+
+def png_to_image(blob: bytes) -> np.ndarray:
+    a = cv2.imdecode(np.frombuffer(blob, np.uint8), cv2.IMREAD_GRAYSCALE)
+    if a is None or a.shape != (28, 28):
+        raise LogError("a logged image is not a 28x28 PNG: the log is corrupt")
+    return (a.astype(np.float32) / 255)[None]
+
+
+@dataclass
+class LoggedAnswer:
+    id: int
+    run: str
+    user: str
+    numeral: int
+    iteration: int
+    k: int
+    left: np.ndarray  # [1, 28, 28] float32, quantised
+    right: np.ndarray
+    answer: Answer
+    mu: float | None
+    source: str
+    answered_at: float
+    left_traj: np.ndarray | None
+    right_traj: np.ndarray | None
+    extra: dict
+
+
+def _traj_blob(t):
+    return None if t is None else np.asarray(t, np.float32).tobytes()
+
+
+def _traj_array(b):
+    return None if b is None else np.frombuffer(b, np.float32).reshape(-1, 3).copy()
+
+
+class ComparisonLog:
+    """SQLite comparison log.  ``ComparisonLog(path)`` creates or opens one; a file that is not
+    a comparison log of this schema raises :class:`LogError` and is left untouched."""
+
+    def __init__(self, path: str | Path, create: bool = True):
+        self.path = Path(path)
+        exists = self.path.exists() and self.path.stat().st_size > 0
+        if not exists and not create:
+            raise LogError(f"no comparison log at {self.path}")
+        if exists:
+            self._check_header()
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            self.db = sqlite3.connect(self.path, timeout=30, isolation_level=None)
+            self.db.execute("PRAGMA journal_mode=WAL")
+            self.db.execute("PRAGMA synchronous=FULL")
+            if exists:
+                self._check_meta()
+            else:
+                self.db.executescript(_SCHEMA)
+                self.db.execute("INSERT OR REPLACE INTO meta VALUES ('application', ?)", (APPLICATION,))
+                self.db.execute("INSERT OR REPLACE INTO meta VALUES ('schema_version', ?)", (str(SCHEMA_VERSION),))
+        except sqlite3.DatabaseError as exc:
+            raise LogError(f"{self.path}: not a usable comparison log ({exc})") from None
+
+    def _check_header(self):
+        with open(self.path, "rb") as fh:
+            head = fh.read(16)
+        if head != b"SQLite format 3\x00":
+            raise LogError(f"{self.path} is not a SQLite database (not a comparison log); refusing to touch it")
+
+    def _check_meta(self):
+        try:
+            meta = dict(self.db.execute("SELECT key, value FROM meta").fetchall())
+            self.db.execute("SELECT id FROM answers LIMIT 1").fetchall()
+        except sqlite3.DatabaseError as exc:
+            raise LogError(f"{self.path} is a SQLite database but not a comparison log ({exc})") from None
+        if meta.get("application") != APPLICATION:
+            raise LogError(f"{self.path} is a SQLite database of another application: {meta.get('application')!r}")
+        if meta.get("schema_version") != str(SCHEMA_VERSION):
+            raise LogError(f"{self.path} has schema version {meta.get('schema_version')}; "
+                           f"this code reads version {SCHEMA_VERSION}")
+        bad = self.db.execute("PRAGMA quick_check").fetchone()[0]
+        if bad != "ok":
+            raise LogError(f"{self.path} is corrupt: {bad}")
+
+    # -- writing --------------------------------------------------------------------------
+    def record(self, query: Query, answer: Answer, source: str, left_traj=None, right_traj=None) -> int:
+        """Commit one answer (durable when this returns).  Returns the row id."""
+        answer = Answer.parse(answer)
+        extra = {k: v for k, v in query.extra.items() if isinstance(v, (int, float, str, bool))}
+        cur = self.db.execute(
+            "INSERT INTO answers (run, user, numeral, iteration, k, left_png, right_png, left_traj, "
+            "right_traj, answer, mu, source, answered_at, extra) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
+            (query.run, query.user, int(query.numeral), int(query.iteration), int(query.index),
+             image_to_png(query.left), image_to_png(query.right), _traj_blob(left_traj), _traj_blob(right_traj),
+             answer.value, answer.mu, source, time.time(), json.dumps(extra)))
+        return int(cur.lastrowid)
+
+    def delete(self, row_id: int) -> None:
+        self.db.execute("DELETE FROM answers WHERE id = ?", (int(row_id),))
+
+    # -- reading --------------------------------------------------------------------------
+    _COLS = ("id, run, user, numeral, iteration, k, left_png, right_png, answer, mu, source, "
+             "answered_at, left_traj, right_traj, extra")
+
+    def _row(self, r) -> LoggedAnswer:
+        return LoggedAnswer(r[0], r[1], r[2], r[3], r[4], r[5], png_to_image(r[6]), png_to_image(r[7]),
+                            Answer(r[8]), r[9], r[10], r[11], _traj_array(r[12]), _traj_array(r[13]),
+                            json.loads(r[14] or "{}"))
+
+    def lookup(self, run: str, iteration: int, k: int) -> LoggedAnswer | None:
+        r = self.db.execute(f"SELECT {self._COLS} FROM answers WHERE run=? AND iteration=? AND k=?",
+                            (run, int(iteration), int(k))).fetchone()
+        return None if r is None else self._row(r)
+
+    def answers(self, run: str | None = None, user: str | None = None) -> list[LoggedAnswer]:
+        sql, args = f"SELECT {self._COLS} FROM answers", []
+        cond = []
+        if run is not None:
+            cond.append("run = ?")
+            args.append(run)
+        if user is not None:
+            cond.append("user = ?")
+            args.append(user)
+        if cond:
+            sql += " WHERE " + " AND ".join(cond)
+        return [self._row(r) for r in self.db.execute(sql + " ORDER BY id", args)]
+
+    def last(self, run: str | None = None, user: str | None = None) -> LoggedAnswer | None:
+        rows = self.answers(run, user)
+        return rows[-1] if rows else None
+
+    def count(self, run: str | None = None) -> int:
+        if run is None:
+            return self.db.execute("SELECT COUNT(*) FROM answers").fetchone()[0]
+        return self.db.execute("SELECT COUNT(*) FROM answers WHERE run = ?", (run,)).fetchone()[0]
+
+    def runs(self) -> list[str]:
+        return [r[0] for r in self.db.execute("SELECT DISTINCT run FROM answers ORDER BY run")]
+
+    def close(self):
+        self.db.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class LoggedSource:
+    """Any feedback source, with every answer committed to the log before it is used, and
+    queries already in the log answered from it (resume without asking again)."""
+
+    def __init__(self, source: FeedbackSource, log: ComparisonLog):
+        self.source, self.log = source, log
+        self.name, self.kind = source.name, source.kind
+        self.asked = 0  # answers obtained from the wrapped source in this session
+
+    def answer_batch(self, queries: Sequence[Query]) -> list[Answer]:
+        out: list[Answer | None] = []
+        missing = []
+        for q in queries:
+            row = self.log.lookup(q.run, q.iteration, q.index)
+            out.append(row.answer if row is not None else None)
+            if row is None:
+                missing.append(q)
+        if missing:
+            fresh = answer_all(self.source, missing)
+            it = iter(fresh)
+            for i, q in enumerate(queries):
+                if out[i] is None:
+                    a = next(it)
+                    self.log.record(q, a, self.kind, q.extra.get("left_traj"), q.extra.get("right_traj"))
+                    out[i] = a
+            self.asked += len(missing)
+        return out  # type: ignore[return-value]
+
+    def answer(self, query: Query) -> Answer:
+        return self.answer_batch([query])[0]
+
+
+class ReplaySource:
+    """Answers from a log alone.  ``strict`` checks that the images asked about are the logged
+    ones, so a replay that drifted from the logged session fails loudly instead of silently
+    pairing old answers with new images."""
+
+    kind = "replay"
+
+    def __init__(self, log: ComparisonLog, name: str = "replay", strict: bool = True):
+        self.log, self.name, self.strict = log, name, strict
+
+    def answer(self, query: Query) -> Answer:
+        row = self.log.lookup(query.run, query.iteration, query.index)
+        if row is None:
+            raise LogError(f"the log has no answer for run {query.run!r}, iteration {query.iteration}, "
+                           f"pair {query.index}")
+        if self.strict and not (np.array_equal(row.left, quantize(query.left))
+                                and np.array_equal(row.right, quantize(query.right))):
+            raise LogError(f"replay diverged: the images of run {query.run!r}, iteration {query.iteration}, "
+                           f"pair {query.index} differ from the logged ones (different seed or code?)")
+        return row.answer

@@ -1,0 +1,128 @@
+"""The losses of paper 000 as TorchRL ``LossModule``s, and the formulas they rest on.
+
+TensorDict keys are the contract (DESIGN decision 4).  Every tensor carries a leading run
+dimension ``R`` (see ``hitl.networks``); losses are averaged over a run's batch and summed over
+runs, so runs stay independent.
+
+* :func:`bradley_terry_prob` — eq. 1: ``P(x1 > x2) = exp H(x1) / (exp H(x1) + exp H(x2))``.
+* :class:`PreferenceLoss` — eq. 2 / Algorithm 1 line 16, with ``mu`` = 1, 0, 0.5 (Neither never
+  reaches it: pairs answered Neither are dropped before, and a NaN ``mu`` is rejected).
+* :class:`DiscriminatorLoss` — eq. 7 with label smoothing (real labels ~ U[0.7, 1.2], fake
+  ~ U[0.0, 0.3], section III-C).
+* :func:`alpha_schedule` — eq. 13, ``alpha = i / T``; :func:`combined_reward` — eq. 12.
+* :class:`GeneratorLoss` — eq. 11, ``-sum_n log p(xi_n | G(z_n)) r_n`` (REINFORCE), with an
+  optional baseline.
+"""
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from tensordict import TensorDict, TensorDictBase
+from torchrl.objectives import LossModule
+
+
+def bradley_terry_prob(h1: torch.Tensor, h2: torch.Tensor) -> torch.Tensor:
+    """Eq. 1: probability that the first image is preferred, from the rewards H(x1), H(x2)."""
+    return torch.sigmoid(h1 - h2)  # = exp h1 / (exp h1 + exp h2), computed stably
+
+
+def preference_loss(h1: torch.Tensor, h2: torch.Tensor, mu: torch.Tensor, weight=None) -> torch.Tensor:
+    """Eq. 2 per pair: ``-(mu log P(x1) + (1 - mu) log P(x2))`` with ``P(x2) = 1 - P(x1)``."""
+    if torch.isnan(mu).any():
+        raise ValueError("mu contains NaN: a 'Neither' answer reached the preference loss")
+    d = h1 - h2
+    loss = -(mu * F.logsigmoid(d) + (1 - mu) * F.logsigmoid(-d))
+    return loss if weight is None else loss * weight
+
+
+def alpha_schedule(i: int, T: int, start: int = 0) -> float:
+    """Eq. 13: ``alpha = i / T``.  With ``start > 0`` (our variant) alpha stays 0 until the
+    preference network starts learning (``i = start``) and then ramps linearly to 1 at T."""
+    if T <= 0:
+        raise ValueError(f"T must be positive; got {T}")
+    if start <= 0:
+        return min(max(i / T, 0.0), 1.0)
+    return min(max((i - start) / max(T - start, 1), 0.0), 1.0)
+
+
+def combined_reward(r_hp: torch.Tensor, r_d: torch.Tensor, alpha: float) -> torch.Tensor:
+    """Eq. 12: ``r = alpha r^HP + (1 - alpha) r^D``."""
+    return alpha * r_hp + (1.0 - alpha) * r_d
+
+
+class PreferenceLoss(LossModule):
+    """Eq. 2 over a batch of answered pairs.
+
+    Keys in: ``left``, ``right`` (images ``[R, K, 1, 28, 28]``), ``mu`` (``[R, K]``) and an
+    optional ``weight`` (``[R, K]``, 0 for padding).  Out: ``loss_preference``.
+    """
+
+    def __init__(self, preference_network: torch.nn.Module):
+        super().__init__()
+        self.preference_network = preference_network
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        left, right, mu = td["left"], td["right"], td["mu"]
+        r, k = mu.shape
+        h = self.preference_network(torch.cat([left, right], 1))
+        w = td.get("weight", torch.ones_like(mu))
+        per_pair = preference_loss(h[:, :k], h[:, k:], mu, w)
+        loss = (per_pair.sum(1) / w.sum(1).clamp_min(1.0)).sum()
+        acc = ((h[:, :k] > h[:, k:]).float() == (mu > 0.5).float()).float()
+        decisive = (mu != 0.5).float() * w
+        return TensorDict(loss_preference=loss,
+                          accuracy=(acc * decisive).sum() / decisive.sum().clamp_min(1.0))
+
+
+class DiscriminatorLoss(LossModule):
+    """Eq. 7 with label smoothing: keys ``real`` and ``fake`` (``[R, N, 1, 28, 28]``)."""
+
+    def __init__(self, discriminator: torch.nn.Module, real_label=(0.7, 1.2), fake_label=(0.0, 0.3)):
+        super().__init__()
+        self.discriminator = discriminator
+        self.real_label, self.fake_label = real_label, fake_label
+
+    def forward(self, td: TensorDictBase, generator: torch.Generator | None = None) -> TensorDictBase:
+        real, fake = td["real"], td["fake"]
+        logits = self.discriminator(torch.cat([real, fake], 1))
+        n = real.shape[1]
+        lo_r, hi_r = self.real_label
+        lo_f, hi_f = self.fake_label
+        u = torch.rand(logits.shape, generator=generator)
+        target = torch.cat([lo_r + (hi_r - lo_r) * u[:, :n], lo_f + (hi_f - lo_f) * u[:, n:]], 1)
+        # -[y log D + (1 - y) log(1 - D)] with D = sigmoid(logit); y > 1 is the paper's choice
+        loss = F.binary_cross_entropy_with_logits(logits, target, reduction="none").mean(1).sum()
+        with torch.no_grad():
+            d = torch.sigmoid(logits)
+        return TensorDict(loss_discriminator=loss, d_real=d[:, :n].mean(), d_fake=d[:, n:].mean())
+
+
+class GeneratorLoss(LossModule):
+    """Eq. 11 (REINFORCE): ``-mean_n log N(xi_n; G(z_n), Sigma) (r_n - b)``.
+
+    Keys in: ``z`` (``[R, N, 10]``), ``action`` (raw samples ``[R, N, N_p, 3]``), ``reward``
+    (``[R, N]``).  ``baseline``: ``"none"`` (the paper) or ``"mean"`` (the batch's mean reward,
+    per run: unbiased up to O(1/N) and much lower variance).
+    """
+
+    def __init__(self, generator: torch.nn.Module, sigma: float = 1.0, baseline: str = "mean"):
+        super().__init__()
+        if baseline not in ("none", "mean"):
+            raise ValueError(f"baseline must be 'none' or 'mean'; got {baseline!r}")
+        self.generator = generator
+        self.sigma = float(sigma)
+        self.baseline = baseline
+
+    def log_prob(self, z, action):
+        """Log density of the raw samples under ``N(G(z), sigma^2 I)`` (eq. 3)."""
+        mean = self.generator(z)
+        dist = torch.distributions.Normal(mean, self.sigma)
+        return dist.log_prob(action).flatten(2).sum(-1)
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        reward = td["reward"]
+        if self.baseline == "mean":
+            reward = reward - reward.mean(1, keepdim=True)
+        logp = self.log_prob(td["z"], td["action"])
+        loss = -(logp * reward.detach()).mean(1).sum()
+        return TensorDict(loss_generator=loss, log_prob=logp.detach().mean())

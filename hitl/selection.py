@@ -1,0 +1,43 @@
+"""Which pairs to show (Algorithm 1, line 5).
+
+* :func:`random_pairs` — the paper: K pairs chosen at random without replacement from the N
+  images written this iteration (2K distinct images).
+* :func:`active_pairs` — disagreement of an ensemble of preference networks (Christiano et al.
+  2017): among all pairs of the N images, greedily take the K pairs whose predicted preference
+  probability varies most across the ensemble, never reusing an image.
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+
+def random_pairs(n: int, k: int, rng: np.random.Generator) -> np.ndarray:
+    """``[k, 2]`` indices into ``range(n)``, all 2k distinct."""
+    if 2 * k > n:
+        raise ValueError(f"{k} pairs without replacement need at least {2 * k} images; got {n}")
+    return rng.permutation(n)[: 2 * k].reshape(k, 2)
+
+
+def active_pairs(h: torch.Tensor, k: int, rng: np.random.Generator) -> np.ndarray:
+    """``h``: ensemble rewards ``[E, n]`` of the n images.  Returns ``[k, 2]`` distinct indices
+    maximising the ensemble's disagreement ``std_e sigmoid(h_e[i] - h_e[j])``."""
+    e, n = h.shape
+    if 2 * k > n:
+        raise ValueError(f"{k} pairs without replacement need at least {2 * k} images; got {n}")
+    p = torch.sigmoid(h[:, :, None] - h[:, None, :])  # [E, n, n]
+    score = p.std(0).double().numpy() if e > 1 else np.zeros((n, n))
+    score = score + rng.uniform(0, 1e-9, size=score.shape)  # random tie-breaking
+    iu = np.triu_indices(n, 1)
+    order = np.argsort(-score[iu], kind="stable")
+    used = np.zeros(n, dtype=bool)
+    chosen = []
+    for idx in order:
+        i, j = iu[0][idx], iu[1][idx]
+        if used[i] or used[j]:
+            continue
+        used[i] = used[j] = True
+        chosen.append((i, j) if rng.random() < 0.5 else (j, i))  # random left/right placement
+        if len(chosen) == k:
+            break
+    return np.asarray(chosen, dtype=np.int64)
