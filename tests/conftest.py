@@ -1,11 +1,20 @@
 import os
+import sys
 
 import numpy as np
 import pytest
 
-# trained judges (classifiers) are cached per test session in a private folder unless the
-# caller points WRITING_LAB_CACHE somewhere on purpose
-os.environ.setdefault("WRITING_LAB_CACHE", os.path.join(os.path.dirname(__file__), "..", ".cache", "writing-lab"))
+HERE = os.path.dirname(__file__)
+sys.path.insert(0, HERE)  # tests_support for tests and their worker processes
+os.environ["PYTHONPATH"] = os.pathsep.join([HERE, os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+# trained judges (classifiers) are cached in the repo's .cache unless the caller chose a folder
+os.environ.setdefault("WRITING_LAB_CACHE", os.path.join(HERE, "..", ".cache", "writing-lab"))
+# one thread per process: on 2 shared cores, OpenMP's spinning threads slow small tensors ~10x
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import torch  # noqa: E402
+
+torch.set_num_threads(1)
 
 
 @pytest.fixture(scope="session")

@@ -1,0 +1,228 @@
+"""The learner of paper 002: an LSTM that writes one point per loop, looking at the board.
+
+Generation module (section 2.2, Figure 2, eqs. 1-4, 9, 10, 16):
+
+* the LSTM has one hidden layer of 60 units; its input at loop ``i`` is the 28x28 image
+  ``p_{i-1}`` of what the robot has written so far (``p_0`` blank), eq. 1
+  ``h_i, c_i = LSTM(p_{i-1}, h_{i-1}, c_{i-1})``;
+* ``h_0`` comes from the mean image of the stroke type's real samples (eq. 16) and ``c_0`` from a
+  random 28x28 vector (the source of style variety); both are 784-d in the paper while the
+  LSTM's state is 60-d, so each passes through a learned linear map to 60 (then ``tanh`` for
+  ``h_0``, which lies in (-1, 1) like every LSTM output);
+* ``mu_i = sigmoid(f(h_i))`` with ``f`` two fully connected layers (eq. 2);
+* the point is drawn from a Gaussian around ``t * mu_i``, ``t = (28, 28, 4)`` (eqs. 3, 4).  Eq. 4
+  reads ``M_i ~ t x N(x | mu, E)``, i.e. an identity covariance in the unit box, a standard
+  deviation of 28 paper units, which would scatter every point across the whole frame; we read
+  it as the mean scaled by ``t`` with the identity covariance in paper units (as paper 000's
+  ``Sigma = I``), ``M_i ~ N(t * mu_i, sigma^2 I)``, ``sigma = 1`` by default.  Raw samples are
+  clipped by the writer (DESIGN decision 1); the log-likelihood is that of the raw sample.
+* the robot writes ``M_0`` (a dot) at the first loop and the segment ``M_{i-1} -> M_i`` at each
+  later one (eq. 9); the camera's image of the board is the next loop's input.  Here the robot
+  is any writer (``write(points) -> WriteResult``) and the camera a
+  :class:`sim.strokes.LoopCamera`; the final image is the writer's W(.) output, ``p_k`` (eq. 10).
+
+Discriminator (section 2.3, Figure 4): two convolutional layers to 320 features, two fully
+connected layers to one output (the PyTorch MNIST network the figure shows).
+
+Training (section 2.4, Algorithm 1): eqs. 11-12 print ``sigmoid`` where the GAN objective has
+``log`` (``E[sigmoid(D(x))] + E[sigmoid(1 - D(G))]`` is not a GAN loss and has no ``log``); we
+implement the intended eq. 12, ``D_loss = -E[log D(x)] - E[log(1 - D(G(p_0, h_0, c_0)))]`` with
+``D = sigmoid(logit)`` (paper 001 eq. 6).  Eqs. 13-14 print a *product* of log-probabilities but
+describe "the occurrence probability of the stroke calculated by multiplying the likelihood
+probabilities of all the trajectory points", whose log is the *sum* of the points'
+log-likelihoods; we implement the sum.  As in paper 001, eq. 13 is written without the sign
+that gradient *ascent* (eq. 15) needs; the loss here is its negative.  ``baseline`` as in
+:mod:`hitl.strokes_gan`.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from sim.strokes import LoopCamera
+
+BASELINES = ("none", "mean", "normalised")
+
+
+@dataclass
+class LstmHyper:
+    """Paper 002's sizes (section 2.2) and the optimiser settings."""
+
+    hidden: int = 60  # LSTM hidden units (section 2.2)
+    fc_hidden: int = 64  # width of f's first layer (eq. 2: "two-layer full connection")
+    t: tuple[float, float, float] = (28.0, 28.0, 4.0)  # eq. 4: the maximum of (x, y, z)
+    sigma: float = 1.0  # std of the Gaussian in paper units (eq. 3, see module docstring)
+    batch: int = 64
+    lr_g: float = 1e-3
+    lr_d: float = 2e-4
+    baseline: str = "normalised"
+
+    def __post_init__(self):
+        if self.baseline not in BASELINES:
+            raise ValueError(f"unknown baseline {self.baseline!r}; choose one of {', '.join(BASELINES)}")
+        if self.sigma <= 0:
+            raise ValueError(f"sigma must be positive; got {self.sigma}")
+        for name in ("hidden", "fc_hidden", "batch"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"LstmHyper.{name} must be positive; got {getattr(self, name)}")
+
+
+class LstmGenerator(nn.Module):
+    """Eqs. 1, 2 and 16: ``(h_0, c_0)`` from the mean image and noise, then one step per loop."""
+
+    def __init__(self, hp: LstmHyper):
+        super().__init__()
+        self.hp = hp
+        self.h_from_mean = nn.Linear(784, hp.hidden)  # eq. 16's h_0, mapped to 60-d
+        self.c_from_noise = nn.Linear(784, hp.hidden)  # c_0 "a random vector of 28 x 28"
+        self.cell = nn.LSTMCell(784, hp.hidden)  # eq. 1
+        self.f = nn.Sequential(nn.Linear(hp.hidden, hp.fc_hidden), nn.ReLU(), nn.Linear(hp.fc_hidden, 3))
+        self.register_buffer("t", torch.tensor(hp.t, dtype=torch.float32))
+
+    def initial_state(self, mean_image: torch.Tensor, noise: torch.Tensor):
+        b = noise.shape[0]
+        h0 = torch.tanh(self.h_from_mean(mean_image.reshape(1, 784))).expand(b, -1)
+        c0 = self.c_from_noise(noise.reshape(b, 784))
+        return h0, c0
+
+    def step(self, p_prev: torch.Tensor, h: torch.Tensor, c: torch.Tensor):
+        """One loop: eq. 1 then eq. 2; returns the mean ``t * mu_i`` in paper units and the state."""
+        h, c = self.cell(p_prev.reshape(p_prev.shape[0], 784), (h, c))
+        mu = torch.sigmoid(self.f(h))  # eq. 2
+        return mu * self.t, h, c
+
+
+class CnnDiscriminator(nn.Module):
+    """Figure 4: conv(10, 5x5) - pool - conv(20, 5x5) - pool -> 320 -> fc(50) -> fc(1) (a logit)."""
+
+    def __init__(self):
+        super().__init__()
+        self.conv1 = nn.Conv2d(1, 10, 5)
+        self.conv2 = nn.Conv2d(10, 20, 5)
+        self.fc1 = nn.Linear(320, 50)
+        self.fc2 = nn.Linear(50, 1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = F.relu(F.max_pool2d(self.conv1(x), 2))
+        x = F.relu(F.max_pool2d(self.conv2(x), 2))
+        return self.fc2(F.relu(self.fc1(x.flatten(1)))).squeeze(-1)
+
+
+@dataclass
+class Rollout:
+    """One closed-loop generation of ``B`` strokes with ``k`` loops each."""
+
+    points: np.ndarray  # [B, k, 3] raw samples M_i (paper units, before the writer's clipping)
+    inputs: np.ndarray  # [B, k, 1, 28, 28] the LSTM's input at each loop: p_0 (blank) .. p_{k-1}
+    frames: np.ndarray  # [B, k, 1, 28, 28] the loop camera's image after each loop: p_1 .. p_k
+    images: np.ndarray  # [B, 1, 28, 28] W(.) of the whole stroke: the discriminator's input
+    tip_paths: np.ndarray  # [B, M, 3] the pen tip's path for the whole stroke
+    log_prob: torch.Tensor  # [B] sum over loops of log N(M_i | t mu_i, sigma^2 I) (eq. 13)
+
+
+def gaussian_log_prob(x: torch.Tensor, mean: torch.Tensor, sigma: float) -> torch.Tensor:
+    """Eq. 3 with covariance ``sigma^2 I``: log-density of ``x`` summed over its last axis."""
+    d = x.shape[-1]
+    return -0.5 * ((x - mean) ** 2).sum(-1) / sigma ** 2 - d * (math.log(sigma) + 0.5 * math.log(2 * math.pi))
+
+
+class StrokeLSTMGAN:
+    """LSTM generator, CNN discriminator and their optimisers for one stroke type.
+
+    ``write(points [B, n, 3]) -> WriteResult`` is the robot (any number of points ``n``);
+    ``camera`` the loop camera; ``mean_image`` the type's mean real image (eq. 16); ``k`` the
+    number of loops (2 for simple strokes, 5 for complex ones, section 2.2)."""
+
+    def __init__(self, write, mean_image, k: int, hp: LstmHyper | None = None,
+                 camera: LoopCamera | None = None, seed: int = 0):
+        if k < 1:
+            raise ValueError(f"the number of loops k must be at least 1; got {k}")
+        self.hp = hp or LstmHyper()
+        self.write = write
+        self.k = k
+        self.camera = camera or LoopCamera()
+        self.mean_image = torch.as_tensor(np.asarray(mean_image, np.float32)).reshape(784)
+        torch.manual_seed(seed)
+        self.gen = torch.Generator().manual_seed(seed + 1)
+        self.G = LstmGenerator(self.hp)
+        self.D = CnnDiscriminator()
+        self.opt_g = torch.optim.Adam(self.G.parameters(), lr=self.hp.lr_g)
+        self.opt_d = torch.optim.Adam(self.D.parameters(), lr=self.hp.lr_d, betas=(0.5, 0.999))
+
+    def noise(self, n: int) -> torch.Tensor:
+        """c_0's random 28x28 vector, standard normal."""
+        return torch.randn(n, 784, generator=self.gen)
+
+    def rollout(self, n: int, noise: torch.Tensor | None = None, grad: bool = False,
+                deterministic: bool = False) -> Rollout:
+        """Algorithm 1 lines 4-8: ``k`` loops of LSTM step, Gaussian sample, robot writes,
+        camera looks.  With ``grad`` the log-likelihood keeps its graph for eq. 14;
+        ``deterministic`` writes the means (no sampling)."""
+        noise = self.noise(n) if noise is None else noise
+        with torch.set_grad_enabled(grad):
+            h, c = self.G.initial_state(self.mean_image, noise)
+            p = torch.zeros(n, 1, 28, 28)  # p_0: a blank image
+            points, inputs, frames, logp = [], [], [], []
+            res = None
+            for i in range(self.k):
+                inputs.append(p.numpy())
+                mean, h, c = self.G.step(p, h, c)
+                m = mean.detach().clone()
+                if not deterministic:
+                    m = m + self.hp.sigma * torch.randn(m.shape, generator=self.gen)
+                logp.append(gaussian_log_prob(m, mean, self.hp.sigma))
+                points.append(m.numpy())
+                res = self.write(np.stack(points, 1))  # eq. 9: M_0, or M_{i-1} -> M_i added
+                frame = self.camera(res.tip_paths)
+                frames.append(frame)
+                p = torch.as_tensor(frame)
+            log_prob = torch.stack(logp, 1).sum(1)
+        return Rollout(np.stack(points, 1).astype(np.float32), np.stack(inputs, 1), np.stack(frames, 1),
+                       np.asarray(res.images, np.float32), res.tip_paths, log_prob)
+
+    @torch.no_grad()
+    def reward(self, images) -> torch.Tensor:
+        """D(G(p_0, h_0, c_0)) in (0, 1)."""
+        return torch.sigmoid(self.D(torch.as_tensor(images)))
+
+    def g_step(self) -> dict:
+        """One g-step: a batch of closed-loop rollouts, rewards from D, eq. 15 update."""
+        r = self.rollout(self.hp.batch, grad=True)
+        rew = self.reward(r.images)
+        if self.hp.baseline == "none":
+            adv = rew
+        elif self.hp.baseline == "mean":
+            adv = rew - rew.mean()
+        else:
+            adv = (rew - rew.mean()) / (rew.std() + 1e-6)
+        loss = -(r.log_prob * adv).mean()  # minus eq. 13 (ascent, eqs. 14-15)
+        self.opt_g.zero_grad()
+        loss.backward()
+        self.opt_g.step()
+        return {"reward": float(rew.mean()), "g_loss": float(loss.detach())}
+
+    def d_loss(self, real: torch.Tensor, fake: torch.Tensor):
+        """Eq. 12 (as intended, see the module docstring), from logits."""
+        lr, lf = self.D(real), self.D(fake)
+        loss = F.binary_cross_entropy_with_logits(lr, torch.ones_like(lr)) + \
+            F.binary_cross_entropy_with_logits(lf, torch.zeros_like(lf))
+        return loss, torch.sigmoid(lr).mean(), torch.sigmoid(lf).mean()
+
+    def d_step(self, real: torch.Tensor) -> dict:
+        """One d-step (Algorithm 1 lines 12-13): fresh strokes, as many as the real images."""
+        fake = torch.as_tensor(self.rollout(len(real)).images)
+        loss, d_real, d_fake = self.d_loss(real, fake)
+        self.opt_d.zero_grad()
+        loss.backward()
+        self.opt_d.step()
+        return {"d_loss": float(loss.detach()), "d_real": float(d_real.detach()),
+                "d_fake": float(d_fake.detach())}
+
+    @torch.no_grad()
+    def generate(self, n: int, noise: torch.Tensor | None = None) -> Rollout:
+        return self.rollout(n, noise)

@@ -1,0 +1,132 @@
+"""Eq. 1, 2, 7, 11, 12, 13 and the stacked networks."""
+import math
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+
+from hitl.config import ConfigError, HitlConfig, from_mapping
+from hitl.feedback import Answer
+from hitl.losses import (DiscriminatorLoss, GeneratorLoss, PreferenceLoss, alpha_schedule, bradley_terry_prob,
+                         combined_reward, preference_loss)
+from hitl.networks import ConvCritic, Generator
+from hitl.selection import active_pairs, random_pairs
+
+
+def test_bradley_terry_probability_by_hand():
+    # eq. 1: exp(2) / (exp(2) + exp(0.5))
+    p = bradley_terry_prob(torch.tensor(2.0), torch.tensor(0.5))
+    assert float(p) == pytest.approx(math.exp(2) / (math.exp(2) + math.exp(0.5)), abs=1e-7)
+    assert float(bradley_terry_prob(torch.tensor(1.0), torch.tensor(1.0))) == 0.5
+
+
+def test_preference_loss_by_hand_including_both():
+    h1, h2 = torch.tensor([2.0, 2.0, 2.0]), torch.tensor([0.5, 0.5, 0.5])
+    p = math.exp(2) / (math.exp(2) + math.exp(0.5))
+    loss = preference_loss(h1, h2, torch.tensor([1.0, 0.0, 0.5]))
+    expected = [-math.log(p), -math.log(1 - p), -(0.5 * math.log(p) + 0.5 * math.log(1 - p))]
+    np.testing.assert_allclose(loss.numpy(), expected, rtol=1e-6)
+
+
+def test_answers_map_to_mu_and_neither_never_reaches_the_loss():
+    assert [a.mu for a in Answer] == [1.0, 0.0, 0.5, None]
+    assert Answer.parse(" Left ") is Answer.LEFT
+    with pytest.raises(ValueError, match="left, right, both, neither"):
+        Answer.parse("up")
+    with pytest.raises(ValueError, match="Neither"):
+        preference_loss(torch.zeros(2), torch.zeros(2), torch.tensor([1.0, float("nan")]))
+
+
+def test_preference_loss_module_masks_padding_and_sums_runs():
+    H = ConvCritic([1, 2], "H")
+    x = torch.rand(2, 3, 1, 28, 28)
+    y = torch.rand(2, 3, 1, 28, 28)
+    mu = torch.tensor([[1.0, 0.0, 0.5], [1.0, 1.0, 0.0]])
+    w = torch.tensor([[1.0, 1.0, 0.0], [1.0, 1.0, 1.0]])
+    out = PreferenceLoss(H)(TensorDict(left=x, right=y, mu=mu, weight=w))
+    h = H(torch.cat([x, y], 1))
+    per = preference_loss(h[:, :3], h[:, 3:], mu)
+    expected = per[0, :2].mean() + per[1].mean()
+    assert float(out["loss_preference"]) == pytest.approx(float(expected), rel=1e-6)
+
+
+def test_alpha_goes_from_zero_to_one_over_T():
+    T = 800
+    a = [alpha_schedule(i, T) for i in range(T + 1)]
+    assert a[0] == 0.0 and a[-1] == 1.0 and a[400] == 0.5
+    assert all(b >= c for b, c in zip(a[1:], a))
+    d = [alpha_schedule(i, T, start=500) for i in range(T + 1)]
+    assert d[500] == 0.0 and d[650] == pytest.approx(0.5) and d[800] == 1.0 and max(d[:501]) == 0.0
+    assert float(combined_reward(torch.tensor(3.0), torch.tensor(1.0), 0.25)) == 1.5  # eq. 12
+
+
+def test_discriminator_loss_uses_smoothed_labels_in_range():
+    D = ConvCritic([0], "D")
+    real, fake = torch.rand(1, 8, 1, 28, 28), torch.rand(1, 8, 1, 28, 28)
+    gen = torch.Generator().manual_seed(0)
+    out = DiscriminatorLoss(D)(TensorDict(real=real, fake=fake), generator=gen)
+    # reproduce the smoothed targets: real ~ U[0.7, 1.2], fake ~ U[0, 0.3]
+    u = torch.rand(1, 16, generator=torch.Generator().manual_seed(0))
+    target = torch.cat([0.7 + 0.5 * u[:, :8], 0.3 * u[:, 8:]], 1)
+    logits = D(torch.cat([real, fake], 1))
+    ref = torch.nn.functional.binary_cross_entropy_with_logits(logits, target)
+    assert float(out["loss_discriminator"]) == pytest.approx(float(ref), rel=1e-6)
+    assert 0.7 <= target[:, :8].min() and target[:, :8].max() <= 1.2 and target[:, 8:].max() <= 0.3
+
+
+def test_generator_loss_is_reinforce_with_gaussian_log_prob():
+    G = Generator([3])
+    z = torch.randn(1, 5, 10)
+    action = G(z).detach() + torch.randn(1, 5, 6, 3)
+    reward = torch.tensor([[1.0, 0.0, 2.0, -1.0, 0.5]])
+    loss = GeneratorLoss(G, sigma=1.0, baseline="none")(TensorDict(z=z, action=action, reward=reward))
+    logp = torch.distributions.Normal(G(z), 1.0).log_prob(action).sum((-1, -2))
+    assert float(loss["loss_generator"]) == pytest.approx(float(-(logp * reward).mean()), rel=1e-6)
+    with_base = GeneratorLoss(G, baseline="mean")(TensorDict(z=z, action=action, reward=reward + 100))
+    assert float(with_base["loss_generator"]) == pytest.approx(
+        float(-(logp * (reward - reward.mean())).mean()), rel=1e-5)  # a constant shift changes nothing
+
+
+def test_stacked_runs_equal_single_runs():
+    seeds = [5, 6, 7]
+    stacked, singles = ConvCritic(seeds, "D"), [ConvCritic([s], "D") for s in seeds]
+    x = torch.rand(3, 4, 1, 28, 28)
+    out = stacked(x)
+    for r, m in enumerate(singles):
+        torch.testing.assert_close(out[r], m(x[r:r + 1])[0], rtol=1e-5, atol=1e-6)
+    g, gs = Generator(seeds), [Generator([s]) for s in seeds]
+    z = torch.randn(3, 4, 10)
+    for r, m in enumerate(gs):
+        torch.testing.assert_close(g(z)[r], m(z[r:r + 1])[0])
+    mean = g(z)
+    assert mean[..., :2].min() >= 0 and mean[..., :2].max() <= 28 and mean[..., 2].max() <= 5
+
+
+def test_pair_selection_without_replacement():
+    rng = np.random.default_rng(0)
+    p = random_pairs(64, 10, rng)
+    assert p.shape == (10, 2) and len(set(p.ravel())) == 20
+    h = torch.randn(3, 64)
+    a = active_pairs(h, 10, rng)
+    assert a.shape == (10, 2) and len(set(a.ravel())) == 20
+    # the most disagreed-on pair comes first
+    ps = torch.sigmoid(h[:, :, None] - h[:, None, :]).std(0)
+    ps.fill_diagonal_(-1)
+    i, j = divmod(int(ps.argmax()), 64)
+    assert set(a[0]) == {i, j}
+    with pytest.raises(ValueError, match="at least 20"):
+        random_pairs(10, 10, rng)
+
+
+def test_config_names_bad_fields_and_values():
+    with pytest.raises(ConfigError, match="unknown field.*Tt"):
+        from_mapping(HitlConfig, {"Tt": 3})
+    with pytest.raises(ConfigError, match="expects int"):
+        from_mapping(HitlConfig, {"T": "many"})
+    with pytest.raises(ConfigError, match="selection must be"):
+        HitlConfig(selection="clever")
+    with pytest.raises(ConfigError, match="N >= 2K"):
+        HitlConfig(N=8, K=10)
+    assert HitlConfig().queries_per_run == 290  # rounds at i = 510, 520, ..., 790: 29 x K=10
+    assert HitlConfig.paper().alpha == "paper" and HitlConfig.paper().h_steps == 1

@@ -1,0 +1,149 @@
+"""Algorithms 1 and 2 end to end: learning, determinism, crash-safety, replay."""
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import torch
+
+from hitl.config import HitlConfig
+from hitl.log import ComparisonLog, LogError, ReplaySource
+from hitl.train import Algorithm2, RunSpec, train_run
+from tests_support import InkRater, crash_config, crash_specs
+
+HERE = os.path.dirname(__file__)
+
+
+def _state_equal(a, b):
+    return all(torch.equal(a[k], b[k]) for k in a) and a.keys() == b.keys()
+
+
+def test_preference_network_learns_a_known_utility():
+    rater = InkRater()
+    cfg = HitlConfig(T=64, H=1, S=2, K=10, N=32, seed=3)
+    algo = Algorithm2([RunSpec("ink/5", 5, user="ink", seed=3)], {"ink": rater}, cfg)
+    algo.train()
+    assert rater.calls >= 300
+    images, _ = algo.sample(400, seed=99)  # held-out writing
+    scores = algo.preference_scores(images[algo.pref_idx]).numpy()[0]
+    u = InkRater.utility(images[0].numpy())
+    a, b = np.arange(0, 400, 2), np.arange(1, 400, 2)
+    decisive = u[a] != u[b]
+    acc = ((scores[a] > scores[b]) == (u[a] > u[b]))[decisive].mean()
+    assert acc > 0.8, acc
+
+
+def test_discriminator_alone_teaches_a_recognisable_numeral(mnist):
+    from studies.metrics import FeatureExtractor
+
+    algo = train_run(None, 0, HitlConfig(T=300, H=299, seed=1), seed=1, data=mnist)
+    images, _ = algo.sample(200, seed=5)
+    judge = FeatureExtractor.for_digits(data=mnist).model
+    recognised = (judge.predict_proba(images[0].numpy()).argmax(1) == 0).mean()
+    assert recognised > 0.5, recognised  # chance is 0.1
+
+
+def test_same_seed_same_numbers_and_checkpoints_resume(tmp_path):
+    cfg = HitlConfig(T=20, H=3, S=2, K=4, N=16, checkpoint_every=5, seed=2)
+    specs = [RunSpec("ink/1", 1, user="ink", seed=2), RunSpec("nopref/1", 1, preference=False, seed=2)]
+    a = Algorithm2(specs, {"ink": InkRater()}, cfg).train()
+    b = Algorithm2(specs, {"ink": InkRater()}, cfg).train()
+    assert a.history == b.history and _state_equal(a.G.state_dict(), b.G.state_dict())
+    # stop at 10, resume from the checkpoint in a new object, finish: identical to uninterrupted
+    c = Algorithm2(specs, {"ink": InkRater()}, cfg, out_dir=tmp_path).train(until=10)
+    assert (tmp_path / "checkpoint.pt").exists()
+    torch.load(tmp_path / "checkpoint.pt", weights_only=True)  # loads without pickled code
+    d = Algorithm2(specs, {"ink": InkRater()}, cfg, out_dir=tmp_path)
+    assert d.iteration == 10
+    d.train()
+    assert _state_equal(a.G.state_dict(), d.G.state_dict()) and _state_equal(a.H.state_dict(), d.H.state_dict())
+    with pytest.raises(ValueError, match="different configuration"):
+        Algorithm2(specs, {"ink": InkRater()}, HitlConfig(T=21, H=3, S=2, K=4, N=16), out_dir=tmp_path)
+
+
+def test_sigkill_mid_session_loses_no_answer_and_resumes(tmp_path):
+    log_path, out = tmp_path / "log.sqlite", tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, os.path.join(HERE, "workers", "resume_worker.py"), str(log_path),
+                             str(out), "0.03"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    deadline = time.time() + 120
+    n = 0
+    while time.time() < deadline:
+        time.sleep(0.2)
+        if log_path.exists():
+            try:
+                n = sqlite3.connect(log_path).execute("SELECT COUNT(*) FROM answers").fetchone()[0]
+            except sqlite3.OperationalError:
+                n = 0
+        if n >= 30 or proc.poll() is not None:
+            break
+    assert proc.poll() is None, proc.stderr.read().decode()[-2000:]
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    with ComparisonLog(log_path) as log:
+        before = [(r.id, r.run, r.iteration, r.k, r.answer, r.answered_at) for r in log.answers()]
+    assert len(before) >= 30
+    total = crash_config().queries_per_run
+    assert len(before) < total  # killed mid-session
+
+    rater = InkRater()
+    log = ComparisonLog(log_path)
+    resumed = Algorithm2(crash_specs(), {"ink": rater}, crash_config(), log=log, out_dir=out)
+    assert 0 < resumed.iteration < crash_config().T
+    resumed.train()
+    after = [(r.id, r.run, r.iteration, r.k, r.answer, r.answered_at) for r in log.answers()]
+    assert after[:len(before)] == before  # nothing committed was lost or changed
+    assert len(after) == total and len({(r[1], r[2], r[3]) for r in after}) == total
+    assert rater.calls == total - len(before)  # committed queries were not asked again
+    # and the result is the one an uninterrupted session gives
+    ref = Algorithm2(crash_specs(), {"ink": InkRater()}, crash_config(), log=ComparisonLog(tmp_path / "ref.sqlite")).train()
+    assert _state_equal(ref.G.state_dict(), resumed.G.state_dict())
+    assert _state_equal(ref.H.state_dict(), resumed.H.state_dict())
+
+
+def test_replaying_a_log_reproduces_the_preference_network_bit_for_bit(tmp_path):
+    cfg = HitlConfig(T=24, H=2, S=2, K=5, N=16, seed=4)
+    specs = [RunSpec("ink/7", 7, user="ink", seed=4)]
+    log = ComparisonLog(tmp_path / "log.sqlite")
+    live = Algorithm2(specs, {"ink": InkRater(both_within=0.002)}, cfg, log=log).train()
+    assert {r.answer.value for r in log.answers()} >= {"left", "right"}
+    replay = ReplaySource(log, name="ink")
+    again = Algorithm2(specs, {"ink": replay}, cfg).train()
+    assert _state_equal(live.H.state_dict(), again.H.state_dict())
+    assert _state_equal(live.G.state_dict(), again.G.state_dict())
+    # a replay that drifts (another seed writes other images) fails loudly
+    with pytest.raises(LogError, match="diverged"):
+        Algorithm2([RunSpec("ink/7", 7, user="ink", seed=5)], {"ink": replay}, cfg).train()
+
+
+def test_corrupt_or_foreign_logs_give_clear_errors(tmp_path):
+    junk = tmp_path / "junk.sqlite"
+    junk.write_bytes(b"this is not a database at all" * 10)
+    with pytest.raises(LogError, match="not a SQLite database"):
+        ComparisonLog(junk)
+    assert junk.read_bytes() == b"this is not a database at all" * 10  # untouched
+    other = tmp_path / "other.sqlite"
+    con = sqlite3.connect(other)
+    con.execute("CREATE TABLE songs (title TEXT)")
+    con.commit()
+    con.close()
+    with pytest.raises(LogError, match="not a comparison log"):
+        ComparisonLog(other)
+    good = tmp_path / "good.sqlite"
+    ComparisonLog(good).close()
+    con = sqlite3.connect(good)
+    con.execute("UPDATE meta SET value = '99' WHERE key = 'schema_version'")
+    con.commit()
+    con.close()
+    with pytest.raises(LogError, match="schema version 99"):
+        ComparisonLog(good)
+    with pytest.raises(LogError, match="no comparison log"):
+        ComparisonLog(tmp_path / "absent.sqlite", create=False)
+    with pytest.raises(LogError, match="no answer"):
+        from hitl.feedback import Query
+
+        ReplaySource(ComparisonLog(tmp_path / "empty.sqlite")).answer(
+            Query(np.zeros((1, 28, 28)), np.zeros((1, 28, 28)), "x", 1, 3, "r", 0))

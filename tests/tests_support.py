@@ -1,0 +1,39 @@
+"""Shared test helpers: synthetic raters with known utilities (importable by workers)."""
+import time
+
+import numpy as np
+
+from hitl.config import HitlConfig
+from hitl.feedback import Answer
+from hitl.train import RunSpec
+
+
+class InkRater:
+    """Prefers more ink (thicker, bigger writing): utility = mean intensity of the image."""
+
+    kind = "oracle"
+
+    def __init__(self, name="ink", delay=0.0, both_within=0.0):
+        self.name, self.delay, self.both_within = name, delay, both_within
+        self.calls = 0
+
+    @staticmethod
+    def utility(images):
+        return np.asarray(images, np.float32).reshape(len(images), -1).mean(1)
+
+    def answer(self, q):
+        self.calls += 1
+        if self.delay:
+            time.sleep(self.delay)
+        u1, u2 = self.utility(q.left[None])[0], self.utility(q.right[None])[0]
+        if abs(u1 - u2) <= self.both_within:
+            return Answer.BOTH
+        return Answer.LEFT if u1 > u2 else Answer.RIGHT
+
+
+def crash_specs():
+    return [RunSpec("ink/3", 3, user="ink", seed=7)]
+
+
+def crash_config():
+    return HitlConfig(T=40, H=4, S=2, K=5, N=16, checkpoint_every=6, h_steps=3, seed=11)
