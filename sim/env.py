@@ -2,10 +2,16 @@
 
 One step is one numeral: the observation holds the generator's noise ``z`` and the target
 numeral; the action is the trajectory ``[N_p, 3]``; the step returns the W(.) image, the traced
-tip path, the per-waypoint reach flags and an ``empty`` flag.  Episodes last one step.  The
+tip path (``tip_path [M, 3]``, paper units, ``(x, y, e)`` with ``e > 0`` on the board), the
+per-waypoint reach flags and an ``empty`` flag.  Episodes last one step.  The
 reward entry is zero: rewards come from the current D and H at training time (eq. 12), never
 from the environment.  The env is batched (``batch_size=[B]``): a whole batch of numerals is
 written in one call to the writer, which is what makes the fast writer fast.
+
+``writer="arm"`` gives each env instance its own pybullet arm (``sim.arm.ArmWriter``, which
+cannot be pickled): in multiprocess collectors, pass a factory (e.g.
+``functools.partial(WritingEnv, writer="arm")``) so that each worker builds its own.  The
+env's seed seeds the noise ``z`` and the writer (``set_seed``, where it has one).
 """
 from __future__ import annotations
 
@@ -50,10 +56,14 @@ class WritingEnv(EnvBase):
             raise ValueError(f"numerals must lie in 0..9; got {sorted(set(nums.tolist()))}")
         self.numerals = torch.as_tensor(nums)
         b = bs[0]
+        # the traced path's length M depends on the writer (tracking sub-samples): ask it once
+        lifted = np.full((1, n_points, 3), [14.0, 14.0, 0.0], dtype=np.float32)
+        self.path_len = int(self.writer.trace(lifted)[0].shape[1])
         self.observation_spec = Composite(
             z=Unbounded(shape=(b, z_dim)),
             numeral=Categorical(10, shape=(b,), dtype=torch.int64),
             image=Bounded(0.0, 1.0, shape=(b, 1, 28, 28)),
+            tip_path=Unbounded(shape=(b, self.path_len, 3)),
             reached=Categorical(2, shape=(b, n_points), dtype=torch.bool),
             empty=Categorical(2, shape=(b,), dtype=torch.bool),
             shape=bs,
@@ -72,12 +82,15 @@ class WritingEnv(EnvBase):
         self._set_seed(seed if seed is not None else 0)
 
     def _set_seed(self, seed: int | None):
-        self._gen.manual_seed(int(seed) if seed is not None else 0)
+        seed = int(seed) if seed is not None else 0
+        self._gen.manual_seed(seed)
+        if hasattr(self.writer, "set_seed"):  # e.g. the arm's servo jitter
+            self.writer.set_seed(seed)
 
     def _blank(self):
         b = self.batch_size[0]
-        return dict(image=torch.zeros(b, 1, 28, 28), reached=torch.ones(b, self.n_points, dtype=torch.bool),
-                    empty=torch.ones(b, dtype=torch.bool))
+        return dict(image=torch.zeros(b, 1, 28, 28), tip_path=torch.zeros(b, self.path_len, 3),
+                    reached=torch.ones(b, self.n_points, dtype=torch.bool), empty=torch.ones(b, dtype=torch.bool))
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         b = self.batch_size[0]
@@ -89,8 +102,14 @@ class WritingEnv(EnvBase):
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         result = self.writer.write(tensordict["action"])
         b = self.batch_size[0]
-        nxt = self._reset()  # the next observation: fresh noise, same targets, episode over
-        nxt.update(dict(image=torch.from_numpy(result.images), reached=torch.from_numpy(result.reached),
+        # the episode is over: the next observation repeats this one's noise and targets (no
+        # draw here, so the noise of the next episode comes from the reset alone)
+        done = torch.zeros(b, 1, dtype=torch.bool)
+        nxt = TensorDict(dict(z=tensordict["z"].clone(), numeral=tensordict["numeral"].clone(), done=done,
+                              terminated=done.clone(), truncated=done.clone(), **self._blank()),
+                         batch_size=self.batch_size)
+        nxt.update(dict(image=torch.from_numpy(result.images), tip_path=torch.from_numpy(result.tip_paths),
+                        reached=torch.from_numpy(result.reached),
                         empty=torch.from_numpy(result.empty), reward=torch.zeros(b, 1)))
         done = torch.ones(b, 1, dtype=torch.bool)
         nxt.update(dict(done=done, terminated=done.clone(), truncated=torch.zeros_like(done)))
