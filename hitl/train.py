@@ -34,8 +34,9 @@ from torchrl.modules import IndependentNormal, ProbabilisticActor
 from hitl.config import HitlConfig
 from hitl.feedback import FeedbackSource, Query, answer_all
 from hitl.log import ComparisonLog, LoggedSource, quantize
-from hitl.losses import DiscriminatorLoss, GeneratorLoss, PreferenceLoss, alpha_schedule, combined_reward
-from hitl.networks import ConvCritic, Generator
+from hitl.losses import DiscriminatorLoss, GeneratorLoss, alpha_schedule, combined_reward
+from hitl.networks import ConvCritic, Generator, stream_seed
+from hitl.preference import PreferenceLearner
 from hitl.selection import active_pairs, random_pairs
 from sim.datasets import DigitData, load_digits
 from sim.env import WritingEnv
@@ -50,14 +51,6 @@ class RunSpec:
     user: str = ""  # whose answers train H; "" for the discriminator-only framework
     preference: bool = True
     seed: int = 0
-
-
-def stream_seed(*parts) -> int:
-    """A stable 63-bit seed from any parts (crc32 chain; never Python's salted hash)."""
-    h = 0
-    for p in parts:
-        h = zlib.crc32(str(p).encode(), h) ^ (h << 7 & 0xFFFFFFFF)
-    return (h * 2654435761 + 97) % (2**63 - 1)
 
 
 class _PolicyMean(torch.nn.Module):
@@ -120,18 +113,14 @@ class Algorithm2:
         seeds = [stream_seed(s.seed, s.run) for s in self.specs]
         self.G = Generator(seeds, cfg.z_dim, cfg.N_p)
         self.D = ConvCritic(seeds, "D")
-        E = cfg.ensemble
-        self.H = ConvCritic([stream_seed(seeds[r], e) for r in self.pref_idx for e in range(E)], "H") \
+        # H and its answered pairs (Algorithm 1's data set D and M, accumulated per run)
+        self.pref = PreferenceLearner([seeds[r] for r in self.pref_idx], cfg.ensemble, cfg.lr_H) \
             if self.pref_idx else None
         self.opt_G = _adam(self.G.parameters(), cfg.lr_G)
         self.opt_D = _adam(self.D.parameters(), cfg.lr_D)
-        self.opt_H = _adam(self.H.parameters(), cfg.lr_H) if self.H is not None else None
         self.loss_D = DiscriminatorLoss(self.D, (cfg.real_label_lo, cfg.real_label_hi),
                                         (cfg.fake_label_lo, cfg.fake_label_hi))
         self.loss_G = GeneratorLoss(self.G, cfg.Sigma, cfg.baseline)
-        self.loss_H = PreferenceLoss(self.H) if self.H is not None else None
-        # answered pairs per preference run (Algorithm 1's data set D and M, accumulated)
-        self.pairs: dict[int, dict[str, list]] = {p: {"left": [], "right": [], "mu": []} for p in range(len(self.pref_idx))}
         self.history: list[dict] = []
         self.iteration = 0
         self._writer_kwargs = writer_kwargs or {}
@@ -178,16 +167,15 @@ class Algorithm2:
         metrics.update(d_real=float(out["d_real"]), d_fake=float(out["d_fake"]))
 
         # lines 6-9: human-machine interaction and the preference network (Algorithm 1)
-        if self.H is not None and i > cfg.H and i % cfg.S == 0:
+        if self.pref is not None and i > cfg.H and i % cfg.S == 0:
             metrics.update(self._preference_round(i, batch))
 
         # lines 10-11: combined reward, eq. 12 with alpha from eq. 13
         with torch.no_grad():
             r_d = torch.sigmoid(self.D(images))
             r_hp = torch.zeros_like(r_d)
-            if self.H is not None:
-                h = self.H(images[self.pref_idx].repeat_interleave(cfg.ensemble, 0))
-                r_hp[self.pref_idx] = h.reshape(len(self.pref_idx), cfg.ensemble, N).mean(1)
+            if self.pref is not None:
+                r_hp[self.pref_idx] = self.pref.scores(images[self.pref_idx])
             if cfg.reward_scale == "standardized":
                 z = lambda r: (r - r.mean(1, keepdim=True)) / (r.std(1, keepdim=True) + 1e-6)  # noqa: E731
                 r_d, r_hp = z(r_d), z(r_hp)
@@ -206,12 +194,10 @@ class Algorithm2:
     def _preference_round(self, i: int, batch) -> dict:
         """Algorithm 1, lines 4-16, for every preference run at once."""
         cfg = self.cfg
-        E, P = cfg.ensemble, len(self.pref_idx)
         images, actions = batch["image"], batch["action"]
         queries: dict[str, list[tuple[int, Query]]] = defaultdict(list)
         if cfg.selection == "active":
-            with torch.no_grad():
-                h_all = self.H(images[self.pref_idx].repeat_interleave(E, 0)).reshape(P, E, -1)
+            h_all = self.pref.member_scores(images[self.pref_idx])
         for p, r in enumerate(self.pref_idx):
             spec = self.specs[r]
             rng = np.random.default_rng(stream_seed(spec.seed, spec.run, i, "pairs"))
@@ -222,7 +208,7 @@ class Algorithm2:
                           numeral=spec.numeral, iteration=i, run=spec.run, index=k,
                           extra={"left_traj": actions[r, a].numpy(), "right_traj": actions[r, b].numpy()})
                 queries[spec.user].append((p, q))
-        new = {p: {"left": [], "right": [], "mu": []} for p in range(P)}
+        new: list[list[int]] = [[] for _ in self.pref_idx]
         answered = 0
         for user, items in queries.items():
             answers = answer_all(self.sources[user], [q for _, q in items])
@@ -230,48 +216,11 @@ class Algorithm2:
                 answered += 1
                 if ans.mu is None:  # Algorithm 1, line 14: Neither -> abandon the pair
                     continue
-                for key, val in (("left", q.left), ("right", q.right), ("mu", ans.mu)):
-                    new[p][key].append(val)
-                    self.pairs[p][key].append(val)
-        source = self.pairs if cfg.h_replay else new
-        acc = self._train_preference(i, source)
-        return {"answers": answered, "h_accuracy": acc}
-
-    def _train_preference(self, i: int, pairs) -> float:
-        """Adam steps on eq. 2; each ensemble member draws its own minibatches (bootstrap)."""
-        cfg = self.cfg
-        E, P = cfg.ensemble, len(self.pref_idx)
-        counts = [len(pairs[p]["mu"]) for p in range(P)]
-        if max(counts) == 0:
-            return float("nan")
-        stacked = {}
-        for p in range(P):
-            if counts[p]:
-                stacked[p] = (torch.as_tensor(np.stack(pairs[p]["left"])), torch.as_tensor(np.stack(pairs[p]["right"])),
-                              torch.as_tensor(pairs[p]["mu"], dtype=torch.float32))
+                new[p].append(self.pref.count(p))
+                self.pref.add(p, q.left, q.right, ans.mu)
         gen = torch.Generator().manual_seed(stream_seed(cfg.seed, i, "H"))
-        m = cfg.h_batch if cfg.h_replay else max(counts)
-        acc = float("nan")
-        for _ in range(cfg.h_steps):
-            left = torch.zeros(P * E, m, 1, 28, 28)
-            right = torch.zeros_like(left)
-            mu = torch.full((P * E, m), 0.5)
-            w = torch.zeros(P * E, m)
-            for p, (lt, rt, mt) in stacked.items():
-                for e in range(E):
-                    j = p * E + e
-                    if cfg.h_replay:
-                        idx = torch.randint(len(mt), (m,), generator=gen)
-                    else:
-                        idx = torch.arange(len(mt))
-                    left[j, :len(idx)], right[j, :len(idx)], mu[j, :len(idx)] = lt[idx], rt[idx], mt[idx]
-                    w[j, :len(idx)] = 1.0
-            out = self.loss_H(TensorDict(left=left, right=right, mu=mu, weight=w))
-            self.opt_H.zero_grad()
-            out["loss_preference"].backward()
-            self.opt_H.step()
-            acc = float(out["accuracy"])
-        return acc
+        acc = self.pref.fit(cfg.h_steps, cfg.h_batch, gen, only=None if cfg.h_replay else new)
+        return {"answers": answered, "h_accuracy": acc}
 
     # -- the whole loop ------------------------------------------------------------------
     def train(self, until: int | None = None, on_iteration=None) -> "Algorithm2":
@@ -307,12 +256,9 @@ class Algorithm2:
         images = self.env.writer.write(xi.reshape(-1, self.cfg.N_p, 3)).images
         return torch.from_numpy(images).reshape(self.R, n, 1, 28, 28), xi
 
-    @torch.no_grad()
     def preference_scores(self, images: torch.Tensor) -> torch.Tensor:
         """H's reward (ensemble mean) of images ``[P, n, 1, 28, 28]`` for each preference run."""
-        E = self.cfg.ensemble
-        h = self.H(images.repeat_interleave(E, 0))
-        return h.reshape(len(self.pref_idx), E, -1).mean(1)
+        return self.pref.scores(images)
 
     # -- checkpoints ----------------------------------------------------------------------
     def _identity(self) -> str:
@@ -326,12 +272,8 @@ class Algorithm2:
             "G": self.G.state_dict(), "D": self.D.state_dict(), "opt_G": self.opt_G.state_dict(),
             "opt_D": self.opt_D.state_dict(),
         }
-        if self.H is not None:
-            state.update(H=self.H.state_dict(), opt_H=self.opt_H.state_dict())
-            state["pairs"] = {str(p): {"left": torch.as_tensor(np.stack(v["left"])) if v["left"] else torch.zeros(0, 1, 28, 28),
-                                       "right": torch.as_tensor(np.stack(v["right"])) if v["right"] else torch.zeros(0, 1, 28, 28),
-                                       "mu": torch.as_tensor(v["mu"], dtype=torch.float32)}
-                              for p, v in self.pairs.items()}
+        if self.pref is not None:
+            state["H"] = self.pref.state_dict()
         tmp = path.with_suffix(f".tmp{os.getpid()}")
         torch.save(state, tmp)
         os.replace(tmp, path)  # atomic: a crash leaves the previous checkpoint intact
@@ -345,12 +287,8 @@ class Algorithm2:
         self.D.load_state_dict(state["D"])
         self.opt_G.load_state_dict(state["opt_G"])
         self.opt_D.load_state_dict(state["opt_D"])
-        if self.H is not None:
-            self.H.load_state_dict(state["H"])
-            self.opt_H.load_state_dict(state["opt_H"])
-            for p, v in state["pairs"].items():
-                self.pairs[int(p)] = {"left": list(v["left"].numpy()), "right": list(v["right"].numpy()),
-                                      "mu": v["mu"].tolist()}
+        if self.pref is not None:
+            self.pref.load_state_dict(state["H"])
         self.iteration = int(state["iteration"])
         self.history = json.loads(state["history"])
         self._collector = None

@@ -60,7 +60,7 @@ def test_same_seed_same_numbers_and_checkpoints_resume(tmp_path):
     d = Algorithm2(specs, {"ink": InkRater()}, cfg, out_dir=tmp_path)
     assert d.iteration == 10
     d.train()
-    assert _state_equal(a.G.state_dict(), d.G.state_dict()) and _state_equal(a.H.state_dict(), d.H.state_dict())
+    assert _state_equal(a.G.state_dict(), d.G.state_dict()) and _state_equal(a.pref.net.state_dict(), d.pref.net.state_dict())
     with pytest.raises(ValueError, match="different configuration"):
         Algorithm2(specs, {"ink": InkRater()}, HitlConfig(T=21, H=3, S=2, K=4, N=16), out_dir=tmp_path)
 
@@ -101,7 +101,7 @@ def test_sigkill_mid_session_loses_no_answer_and_resumes(tmp_path):
     # and the result is the one an uninterrupted session gives
     ref = Algorithm2(crash_specs(), {"ink": InkRater()}, crash_config(), log=ComparisonLog(tmp_path / "ref.sqlite")).train()
     assert _state_equal(ref.G.state_dict(), resumed.G.state_dict())
-    assert _state_equal(ref.H.state_dict(), resumed.H.state_dict())
+    assert _state_equal(ref.pref.net.state_dict(), resumed.pref.net.state_dict())
 
 
 def test_replaying_a_log_reproduces_the_preference_network_bit_for_bit(tmp_path):
@@ -112,7 +112,7 @@ def test_replaying_a_log_reproduces_the_preference_network_bit_for_bit(tmp_path)
     assert {r.answer.value for r in log.answers()} >= {"left", "right"}
     replay = ReplaySource(log, name="ink")
     again = Algorithm2(specs, {"ink": replay}, cfg).train()
-    assert _state_equal(live.H.state_dict(), again.H.state_dict())
+    assert _state_equal(live.pref.net.state_dict(), again.pref.net.state_dict())
     assert _state_equal(live.G.state_dict(), again.G.state_dict())
     # a replay that drifts (another seed writes other images) fails loudly
     with pytest.raises(LogError, match="diverged"):
