@@ -110,7 +110,9 @@ class Algorithm2:
         if any(len(x) == 0 for x in self.real):
             raise ValueError("the data set has no images of some numeral")
 
-        seeds = [stream_seed(s.seed, s.run) for s in self.specs]
+        # initial weights depend on (seed, numeral) only: runs of different users for the same
+        # numeral and seed start from the same G and D, so what separates them is the feedback
+        seeds = [stream_seed(s.seed, s.numeral) for s in self.specs]
         self.G = Generator(seeds, cfg.z_dim, cfg.N_p)
         self.D = ConvCritic(seeds, "D")
         # H and its answered pairs (Algorithm 1's data set D and M, accumulated per run)

@@ -59,9 +59,8 @@ def kid(features_a, features_b, n_subsets: int = 20, subset_size: int = 100, see
     for _ in range(n_subsets):
         x = a[rng.choice(len(a), m, replace=False)]
         y = b[rng.choice(len(b), m, replace=False)]
-        kxx = (x @ x.T / d + 1) ** 3
-        kyy = (y @ y.T / d + 1) ** 3
-        kxy = (x @ y.T / d + 1) ** 3
+        kxx, kyy, kxy = (x @ x.T / d + 1), (y @ y.T / d + 1), (x @ y.T / d + 1)
+        kxx, kyy, kxy = kxx * kxx * kxx, kyy * kyy * kyy, kxy * kxy * kxy
         vals.append((kxx.sum() - np.trace(kxx)) / (m * (m - 1)) + (kyy.sum() - np.trace(kyy)) / (m * (m - 1))
                     - 2 * kxy.mean())
     return float(np.mean(vals))
