@@ -114,6 +114,13 @@ class TrackingModel:
         return out
 
 
+# The arm's tracking as seen at the waypoints, fitted by ``sim.arm.calibrate`` against the
+# writer4 arm (200 random trajectories, seed 0): lag (1 - 0.9)^2-like per waypoint.  IoU after
+# W(.) against the arm: 0.9895 for the exact polyline, 0.9953 with this model; the full
+# 6-substep model (0.9991) costs 45% of the fast writer's speed.
+ARM_CALIBRATED = TrackingModel(substeps=1, lag=0.0017, pressure_lag=0.0017)
+
+
 class FastWriter(Writer):
     """Vectorised writer: no physics, the arm's tracking replaced by a calibrated model."""
 
@@ -123,7 +130,7 @@ class FastWriter(Writer):
                  tracking: TrackingModel | None = None, n_points: int = N_P,
                  keep_captures: bool = False):
         super().__init__(brush, camera, n_points, keep_captures)
-        self.tracking = tracking or TrackingModel()
+        self.tracking = tracking or ARM_CALIBRATED
 
     def trace(self, xi):
         waypoints = xi.copy()
