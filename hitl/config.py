@@ -43,6 +43,7 @@ class HitlConfig:
     lr_D: float = 2e-4
     lr_H: float = 1e-3
     d_steps: int = 2  # D trained more often than G (section III-C, method 3)
+    d_batch: int = 0  # real and written images per D step; 0: N / d_steps (the N written split over the steps)
     real_label_lo: float = 0.7  # label smoothing (section III-C, method 2)
     real_label_hi: float = 1.2
     fake_label_lo: float = 0.0
@@ -76,6 +77,8 @@ class HitlConfig:
             raise ConfigError(f"H must satisfy 0 <= H < T; got H={self.H}, T={self.T}")
         if 2 * self.K > self.N:
             raise ConfigError(f"K={self.K} pairs without replacement need N >= 2K; got N={self.N}")
+        if not 0 <= self.d_batch <= self.N:
+            raise ConfigError(f"d_batch={self.d_batch} must lie in [0, N={self.N}] (0: N / d_steps)")
         if self.Sigma <= 0:
             raise ConfigError(f"Sigma must be positive; got {self.Sigma}")
         if self.selection == "active" and self.ensemble < 2:
@@ -86,6 +89,10 @@ class HitlConfig:
         """The faithful variant of paper 000 (eq. 11-13, Algorithm 1 as printed)."""
         base = dict(alpha="paper", reward_scale="paper", baseline="none", h_steps=1, h_replay=False)
         return cls(**{**base, **overrides})
+
+    @property
+    def d_batch_size(self) -> int:
+        return self.d_batch or max(self.N // self.d_steps, 1)
 
     @property
     def queries_per_run(self) -> int:

@@ -5,7 +5,8 @@ plus the discriminator-only runs — with stacked networks (``hitl.networks``). 
 (Algorithm 2, line numbers in comments):
 
     2-3   the collector writes N numerals per run: z ~ N(0, I), xi ~ N(G(z), Sigma), W(.)
-    4-5   d_steps Adam steps on D, eq. 7 with label smoothing
+    4-5   d_steps Adam steps on D, eq. 7 with label smoothing, each on d_batch real and written
+          images (D is trained more often than G, section III-C, at the cost of one full step)
     6-9   if i > H and i mod S == 0: K pairs per preference run are shown to the run's user
           (Algorithm 1, lines 4-15), answers are committed to the log, H takes Adam steps (eq. 2)
     10-11 r_n = alpha H(x_n) + (1 - alpha) D(x_n), alpha from eq. 13 (eq. 12)
@@ -159,10 +160,13 @@ class Algorithm2:
 
         # lines 4-5: the discriminator, eq. 7, trained d_steps times (section III-C)
         gen = torch.Generator().manual_seed(stream_seed(cfg.seed, i, "D"))
-        for _ in range(cfg.d_steps):
-            idx = [torch.randint(len(x), (N,), generator=gen) for x in self.real]
+        m = cfg.d_batch_size
+        for step in range(cfg.d_steps):
+            idx = [torch.randint(len(x), (m,), generator=gen) for x in self.real]
             real = torch.stack([x[j] for x, j in zip(self.real, idx)])
-            out = self.loss_D(TensorDict(real=real, fake=images), generator=gen)
+            start = (step * m) % N  # the written images, split over the steps (wrapping round)
+            fake = images[:, (torch.arange(m) + start) % N]
+            out = self.loss_D(TensorDict(real=real, fake=fake), generator=gen)
             self.opt_D.zero_grad()
             out["loss_discriminator"].backward()
             self.opt_D.step()

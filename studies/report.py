@@ -59,8 +59,11 @@ def save_grid_figure(path: Path, panels: dict[str, np.ndarray], title: str, ncol
     import matplotlib.pyplot as plt
 
     n = len(panels)
+    ncols = min(ncols, n)
     nrows = int(np.ceil(n / ncols))
-    fig, axes = plt.subplots(nrows, ncols, figsize=(4.2 * ncols, 4.6 * nrows), squeeze=False)
+    r, c = next(iter(panels.values())).shape[:2]
+    w = 4.2  # inches per panel; height follows the mosaic's aspect ratio plus a title line
+    fig, axes = plt.subplots(nrows, ncols, figsize=(w * ncols, (w * r / c + 0.4) * nrows + 0.5), squeeze=False)
     for ax in axes.flat:
         ax.axis("off")
     for ax, (name, imgs) in zip(axes.flat, panels.items()):
