@@ -11,8 +11,8 @@ default to a better variant and keep the faithful one selectable (``HitlConfig.p
   we z-score each reward within the run's batch first, so alpha really sets their weights.
 * ``baseline="mean"``: eq. 11 has no baseline; the batch-mean baseline cuts the variance of
   the policy gradient (REINFORCE with a baseline) at no cost in bias to speak of.
-* ``h_steps=20, h_replay=True``: Algorithm 1 takes one Adam step on the K new pairs each time
-  (30 steps in a whole run); we take 20 steps on minibatches of every answer so far.
+* ``h_steps=10, h_replay=True``: Algorithm 1 takes one Adam step on the K new pairs each time
+  (29 steps in a whole run); we take 10 steps on minibatches of 32 of every answer so far.
 """
 from __future__ import annotations
 
@@ -51,8 +51,8 @@ class HitlConfig:
     alpha: str = "delayed"  # "paper" (eq. 13: i/T) or "delayed" (0 until H, then to 1 at T)
     reward_scale: str = "standardized"  # "paper" (raw H and D) or "standardized"
     baseline: str = "mean"  # "none" (eq. 11) or "mean"
-    h_steps: int = 20  # Adam steps on H per selection round (paper: 1)
-    h_batch: int = 64  # minibatch of answered pairs per H step
+    h_steps: int = 10  # Adam steps on H per selection round (paper: 1)
+    h_batch: int = 32  # minibatch of answered pairs per H step
     h_replay: bool = True  # train H on every answer so far (paper: only the K new ones)
     selection: str = "random"  # "random" (Algorithm 1, line 5) or "active" (ensemble disagreement)
     ensemble: int = 1  # preference networks per run (>= 2 for active selection)

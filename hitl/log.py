@@ -10,7 +10,8 @@ Sources built on the log:
 
 * :class:`LoggedSource` wraps any feedback source: a query already in the log (same run,
   iteration and k) is answered from the log — that is how an interrupted session resumes
-  without asking again; a new query is asked and committed before the learner sees it.
+  without asking again; a new query is asked and committed before the learner sees it (a
+  source that ``logs_itself``, the terminal prompt, commits each answer as it is given).
 * :class:`ReplaySource` answers only from the log and checks that the images it is asked about
   are the logged ones — retraining from a log without asking anyone.
 """
@@ -208,6 +209,48 @@ class ComparisonLog:
     def runs(self) -> list[str]:
         return [r[0] for r in self.db.execute("SELECT DISTINCT run FROM answers ORDER BY run")]
 
+    # -- merging (logs written by workers on other machines) --------------------------------
+    _ROW = ("run, user, numeral, iteration, k, left_png, right_png, left_traj, right_traj, answer, mu, source, "
+            "answered_at, extra")
+    _SAME = 11  # the first 11 columns say what was asked and answered; source, time, extra may differ
+
+    def merge(self, other: "ComparisonLog | str | Path", runs: Sequence[str] | None = None) -> int:
+        """Copy the answers of another comparison log (all of them, or those of ``runs``) into
+        this one, in one transaction, keeping their source and time.  An answer already here
+        (same run, iteration and pair) is skipped if it is the same answer to the same images;
+        a different one raises :class:`LogError` and nothing is copied.  Returns the number of
+        rows added."""
+        src = other if isinstance(other, ComparisonLog) else ComparisonLog(other, create=False)
+        try:
+            sql, args = f"SELECT {self._ROW} FROM answers", []
+            if runs is not None:
+                runs = list(runs)
+                if not runs:
+                    return 0
+                sql += f" WHERE run IN ({','.join('?' * len(runs))})"
+                args = runs
+            rows = src.db.execute(sql + " ORDER BY id", args).fetchall()
+        finally:
+            if src is not other:
+                src.close()
+        added = 0
+        self.db.execute("BEGIN IMMEDIATE")
+        try:
+            for row in rows:
+                have = self.db.execute(f"SELECT {self._ROW} FROM answers WHERE run=? AND iteration=? AND k=?",
+                                       (row[0], row[3], row[4])).fetchone()
+                if have is None:
+                    self.db.execute(f"INSERT INTO answers ({self._ROW}) VALUES ({','.join('?' * 14)})", row)
+                    added += 1
+                elif tuple(have[:self._SAME]) != tuple(row[:self._SAME]):
+                    raise LogError(f"cannot merge: run {row[0]!r}, iteration {row[3]}, pair {row[4]} holds a "
+                                   f"different answer or images in {self.path}")
+            self.db.execute("COMMIT")
+        except BaseException:
+            self.db.execute("ROLLBACK")
+            raise
+        return added
+
     def close(self):
         self.db.close()
 
@@ -220,14 +263,25 @@ class ComparisonLog:
 
 class LoggedSource:
     """Any feedback source, with every answer committed to the log before it is used, and
-    queries already in the log answered from it (resume without asking again)."""
+    queries already in the log answered from it (resume without asking again).
+
+    A source with ``logs_itself = True`` (the terminal prompt, ``hitl.ask``) is handed the log
+    with ``attach_log(log)`` and gets the whole round: it answers logged queries from the log,
+    commits each new answer the moment it is given (not when the round ends) and may undo the
+    round's earlier answers, so nothing is recorded here a second time."""
 
     def __init__(self, source: FeedbackSource, log: ComparisonLog):
         self.source, self.log = source, log
         self.name, self.kind = source.name, source.kind
         self.asked = 0  # answers obtained from the wrapped source in this session
+        self.logs_itself = bool(getattr(source, "logs_itself", False))
+        if self.logs_itself:
+            source.attach_log(log)
 
     def answer_batch(self, queries: Sequence[Query]) -> list[Answer]:
+        if self.logs_itself:
+            self.asked += sum(self.log.lookup(q.run, q.iteration, q.index) is None for q in queries)
+            return answer_all(self.source, queries)
         out: list[Answer | None] = []
         missing = []
         for q in queries:

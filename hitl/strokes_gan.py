@@ -14,9 +14,12 @@
   ``E[grad log prod_i G(z)_i * D(W(G(z)))]`` (eq. 9), where ``G(z)_i`` is the probability of the
   i-th point (its sampled position and its sampled width).  Eq. 7 is written as a loss without
   its sign; minimising it would *lower* the reward, so the loss here is its negative, as
-  eqs. 8-10 (gradient ascent on J) intend.  ``baseline="mean"`` subtracts the batch's mean
-  reward (a standard variance reduction that leaves the gradient's expectation unchanged);
-  ``baseline="none"`` is eq. 9 literally.
+  eqs. 8-10 (gradient ascent on J) intend.  ``baseline="none"`` is eq. 9 literally;
+  ``"mean"`` subtracts the batch's mean reward (REINFORCE with a baseline: the same gradient in
+  expectation, less variance); ``"normalised"`` (the default) also divides by the batch's
+  standard deviation, which keeps the step size steady when D grows confident and every reward
+  shrinks towards 0 (with the raw reward G then learns almost nothing, and at a low learning
+  rate it stalls altogether).
 
 The learner sees the robot only through ``write``: trajectories ``[B, T_N, 3]`` in, images
 ``[B, 1, 28, 28]`` out (any :class:`sim.writers.Writer`).
@@ -45,9 +48,9 @@ class GanHyper:
     K: int = 784  # pixel positions of the 28x28 frame (eq. 2)
     d_hidden: int = 128  # D: 784-128-1 (section II-B)
     batch: int = 64  # strokes per g-step; fake images per d-step equal the real ones
-    lr_g: float = 1e-3  # Adam (section II-D names Adam and RMSprop)
+    lr_g: float = 3e-4  # Adam (section II-D names Adam and RMSprop)
     lr_d: float = 2e-4
-    baseline: str = "mean"
+    baseline: str = "normalised"
     entropy_bonus: float = 0.0  # 0 = the paper's objective
 
     def __post_init__(self):
@@ -130,25 +133,27 @@ class StrokeGAN:
         self.opt_g = torch.optim.Adam(self.G.parameters(), lr=self.hp.lr_g, fused=True)
         self.opt_d = torch.optim.Adam(self.D.parameters(), lr=self.hp.lr_d, betas=(0.5, 0.999), fused=True)
 
-    def noise(self, n: int) -> torch.Tensor:
+    def noise(self, n: int, gen: torch.Generator | None = None) -> torch.Tensor:
         """Z uniform in [-1, 1] (section III)."""
-        return torch.rand(n, self.hp.Z, generator=self.gen) * 2 - 1
+        return torch.rand(n, self.hp.Z, generator=gen or self.gen) * 2 - 1
 
-    def _draw(self, z: torch.Tensor) -> tuple[Sample, torch.Tensor, torch.Tensor]:
+    def _draw(self, z: torch.Tensor, gen: torch.Generator | None = None) -> tuple[Sample, torch.Tensor, torch.Tensor]:
         """Algorithm 1 lines 4-11: G's softmaxes (eqs. 2, 3) and a position and a width drawn
-        from them for each point (inverse-CDF sampling with this learner's generator)."""
+        from them for each point (inverse-CDF sampling with this learner's generator, or
+        ``gen``: evaluation draws its own numbers and leaves training's stream alone)."""
+        gen = gen or self.gen
         pos_logits, wid_logits = self.G(z)
-        pos = sample_categorical(pos_logits.detach(), self.gen)
-        wid = sample_categorical(wid_logits.detach(), self.gen)
+        pos = sample_categorical(pos_logits.detach(), gen)
+        wid = sample_categorical(wid_logits.detach(), gen)
         xy = positions_to_xy(pos)
         p = widths_to_pressure(wid, self.hp.R_N)
         traj = torch.cat([xy, p[..., None]], -1).numpy().astype(np.float32)
         return Sample(z, pos, wid, traj), pos_logits, wid_logits
 
     @torch.no_grad()
-    def sample(self, n: int, z: torch.Tensor | None = None) -> Sample:
+    def sample(self, n: int, z: torch.Tensor | None = None, gen: torch.Generator | None = None) -> Sample:
         """``n`` sampled strokes (noise drawn here unless given)."""
-        return self._draw(self.noise(n) if z is None else z)[0]
+        return self._draw(self.noise(n, gen) if z is None else z, gen)[0]
 
     @staticmethod
     def _log_prob(s: Sample, pos_logits: torch.Tensor, wid_logits: torch.Tensor) -> torch.Tensor:
@@ -214,7 +219,7 @@ class StrokeGAN:
         return {"d_loss": float(loss.detach()), "d_real": float(d_real.detach()), "d_fake": float(d_fake.detach())}
 
     @torch.no_grad()
-    def generate(self, n: int, z: torch.Tensor | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def generate(self, n: int, gen: torch.Generator | None = None) -> tuple[np.ndarray, np.ndarray]:
         """``n`` strokes from the current G: (trajectories ``[n, T_N, 3]``, images ``[n, 1, 28, 28]``)."""
-        s = self.sample(n, z)
+        s = self.sample(n, gen=gen)
         return s.trajectory, self.images(s.trajectory).numpy()

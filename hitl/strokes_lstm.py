@@ -37,7 +37,7 @@ that gradient *ascent* (eq. 15) needs; the loss here is its negative.  ``baselin
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -58,8 +58,8 @@ class LstmHyper:
     t: tuple[float, float, float] = (28.0, 28.0, 4.0)  # eq. 4: the maximum of (x, y, z)
     sigma: float = 1.0  # std of the Gaussian in paper units (eq. 3, see module docstring)
     batch: int = 64
-    lr_g: float = 1e-3
-    lr_d: float = 2e-4
+    lr_g: float = 3e-4
+    lr_d: float = 1e-4
     baseline: str = "normalised"
 
     def __post_init__(self):
@@ -154,16 +154,18 @@ class StrokeLSTMGAN:
         self.opt_g = torch.optim.Adam(self.G.parameters(), lr=self.hp.lr_g)
         self.opt_d = torch.optim.Adam(self.D.parameters(), lr=self.hp.lr_d, betas=(0.5, 0.999))
 
-    def noise(self, n: int) -> torch.Tensor:
+    def noise(self, n: int, gen: torch.Generator | None = None) -> torch.Tensor:
         """c_0's random 28x28 vector, standard normal."""
-        return torch.randn(n, 784, generator=self.gen)
+        return torch.randn(n, 784, generator=gen or self.gen)
 
     def rollout(self, n: int, noise: torch.Tensor | None = None, grad: bool = False,
-                deterministic: bool = False) -> Rollout:
+                deterministic: bool = False, gen: torch.Generator | None = None) -> Rollout:
         """Algorithm 1 lines 4-8: ``k`` loops of LSTM step, Gaussian sample, robot writes,
         camera looks.  With ``grad`` the log-likelihood keeps its graph for eq. 14;
-        ``deterministic`` writes the means (no sampling)."""
-        noise = self.noise(n) if noise is None else noise
+        ``deterministic`` writes the means (no sampling); ``gen`` draws the random numbers
+        (default: the learner's own stream)."""
+        gen = gen or self.gen
+        noise = self.noise(n, gen) if noise is None else noise
         with torch.set_grad_enabled(grad):
             h, c = self.G.initial_state(self.mean_image, noise)
             p = torch.zeros(n, 1, 28, 28)  # p_0: a blank image
@@ -174,7 +176,7 @@ class StrokeLSTMGAN:
                 mean, h, c = self.G.step(p, h, c)
                 m = mean.detach().clone()
                 if not deterministic:
-                    m = m + self.hp.sigma * torch.randn(m.shape, generator=self.gen)
+                    m = m + self.hp.sigma * torch.randn(m.shape, generator=gen)
                 logp.append(gaussian_log_prob(m, mean, self.hp.sigma))
                 points.append(m.numpy())
                 res = self.write(np.stack(points, 1))  # eq. 9: M_0, or M_{i-1} -> M_i added
@@ -224,5 +226,6 @@ class StrokeLSTMGAN:
                 "d_fake": float(d_fake.detach())}
 
     @torch.no_grad()
-    def generate(self, n: int, noise: torch.Tensor | None = None) -> Rollout:
-        return self.rollout(n, noise)
+    def generate(self, n: int, gen: torch.Generator | None = None) -> Rollout:
+        """``n`` strokes from the current LSTM (``gen``: evaluation's own random numbers)."""
+        return self.rollout(n, gen=gen)
