@@ -88,7 +88,7 @@ class Algorithm2:
     def __init__(self, specs: Sequence[RunSpec], sources: Mapping[str, FeedbackSource] | None = None,
                  cfg: HitlConfig | None = None, data: DigitData | None = None,
                  log: ComparisonLog | None = None, out_dir: str | Path | None = None,
-                 progress: bool = False, writer_kwargs: dict | None = None):
+                 progress: bool | int = False, writer_kwargs: dict | None = None):
         self.cfg = cfg = cfg or HitlConfig()
         self.specs = list(specs)
         if not self.specs:
@@ -234,10 +234,12 @@ class Algorithm2:
         until = cfg.T if until is None else min(until, cfg.T)
         it = range(self.iteration, until)
         bar = None
-        if self.progress:
+        if self.progress is not False and self.progress is not None:
             from tqdm import tqdm
 
-            bar = tqdm(it, desc=f"Algorithm 2 ({self.R} runs)", leave=False, initial=self.iteration, total=cfg.T)
+            pos = self.progress if type(self.progress) is int else None  # stacked bars, one per process
+            bar = tqdm(it, desc=f"Algorithm 2 ({self.R} runs)", leave=False, initial=self.iteration, total=cfg.T,
+                       position=pos, mininterval=2.0)
             it = bar
         for i in it:
             m = self.step(i)
