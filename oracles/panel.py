@@ -1,0 +1,267 @@
+"""Panels of oracle users, loaded from TOML or JSON so that anyone can define new users.
+
+``load_panel()`` gives the default ten (``oracles/panels/default.toml``); ``load_panel(path)``
+reads any panel file; ``save_panel(users, path)`` writes one (start from the default with
+``python -m oracles.panel --dump my_panel.toml``).  The format (TOML shown; JSON has the
+same structure)::
+
+    title = "my panel"                 # optional
+    [defaults]                         # optional: applies to every user unless it says otherwise
+    temperature = 1.0                  # Bradley-Terry temperature T (> 0)
+    mistake_rate = 0.05                # share of uniformly random clicks, [0, 1]
+    both_threshold = 0.1               # |u_l - u_r| at or below which the answer is Both (>= 0)
+    gate = { weight = 3.0, confident = 0.95, illegible = 0.5, typical_weight = 1.0, atypical = 1.0 }
+                                       # the legibility gate (oracles.users), or false: none
+
+    [[users]]
+    name = "Ada"                       # required, unique
+    description = "formal: ..."        # required, one line
+    seed = 1                           # optional non-negative integer (default: crc32 of name)
+    [users.axes]                       # required: measurement = {target, weight, scale, units}
+    print_likeness = { target = 2.5, weight = 3.0 }            # units "z" (default) or "raw"
+    slant = { target = 0.0, scale = 8.0, units = "raw", weight = 2.0 }
+
+A malformed file raises :class:`PanelError` naming the file and the field, e.g.
+``panel.toml: users[2].axes.thickness.weight: expected a number, got 'heavy'``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import tomllib
+import zlib
+from pathlib import Path
+
+from oracles import style
+from oracles.users import UNITS, Axis, Gate, OracleUser
+
+DEFAULT_PANEL = Path(__file__).parent / "panels" / "default.toml"
+TOP_FIELDS = {"title", "defaults", "users"}
+USER_FIELDS = {"name", "description", "seed", "temperature", "mistake_rate", "both_threshold", "gate", "axes"}
+DEFAULT_FIELDS = USER_FIELDS - {"name", "description", "axes", "seed"}
+AXIS_FIELDS = {"target", "weight", "scale", "units"}
+GATE_FIELDS = {"weight", "confident", "illegible", "typical_weight", "atypical"}
+
+
+class PanelError(ValueError):
+    """A panel file that cannot be read or does not describe valid users."""
+
+
+# --------------------------------------------------------------------------- reading
+
+def read_panel_data(path) -> dict:
+    """The raw data of a ``.toml`` or ``.json`` panel file."""
+    path = Path(path)
+    if not path.exists():
+        raise PanelError(f"panel file not found: {path}")
+    suffix = path.suffix.lower()
+    try:
+        if suffix == ".toml":
+            with open(path, "rb") as fh:
+                return tomllib.load(fh)
+        if suffix == ".json":
+            with open(path, encoding="utf-8") as fh:
+                return json.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise PanelError(f"{path}: not valid TOML: {exc}") from None
+    except json.JSONDecodeError as exc:
+        raise PanelError(f"{path}: not valid JSON: {exc}") from None
+    except UnicodeDecodeError as exc:
+        raise PanelError(f"{path}: not UTF-8 text: {exc}") from None
+    raise PanelError(f"{path}: a panel file must end in .toml or .json")
+
+
+def load_panel(path: str | Path | None = None) -> list[OracleUser]:
+    """The users of a panel file; ``None`` gives the default ten."""
+    path = DEFAULT_PANEL if path is None else Path(path)
+    return parse_panel(read_panel_data(path), source=str(path))
+
+
+def _number(value, where: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise PanelError(f"{where}: expected a number, got {value!r}")
+    if not math.isfinite(value):
+        raise PanelError(f"{where}: expected a finite number, got {value!r}")
+    return float(value)
+
+
+def _table(value, where: str) -> dict:
+    if not isinstance(value, dict):
+        raise PanelError(f"{where}: expected a table, got {type(value).__name__} {value!r}")
+    return value
+
+
+def _no_unknown(table: dict, allowed: set, where: str):
+    unknown = sorted(set(table) - allowed)
+    if unknown:
+        raise PanelError(f"{where}: unknown field(s) {', '.join(map(repr, unknown))}; "
+                         f"allowed: {', '.join(sorted(allowed))}")
+
+
+def _gate(value, where: str, base: dict | None) -> Gate | None:
+    if value is False:
+        return None
+    if value is True:
+        value = {}
+    g = dict(base or {})
+    g.update(_table(value, where))
+    _no_unknown(g, GATE_FIELDS, where)
+    kw = {k: _number(v, f"{where}.{k}") for k, v in g.items()}
+    for k in ("weight", "typical_weight", "atypical"):
+        if kw.get(k, 0.0) < 0:
+            raise PanelError(f"{where}.{k}: must be >= 0, got {kw[k]}")
+    illegible = kw.get("illegible", Gate.illegible)
+    confident = kw.get("confident", Gate.confident)
+    if not 0.0 < illegible <= confident <= 1.0:
+        raise PanelError(f"{where}: need 0 < illegible <= confident <= 1, got illegible={illegible}, "
+                         f"confident={confident}")
+    return Gate(**kw)
+
+
+def _axis(measure: str, value, where: str) -> Axis:
+    if measure not in style.MEASUREMENTS:
+        raise PanelError(f"{where}: unknown measurement {measure!r}; choose from {', '.join(style.NAMES)}")
+    t = _table(value, where)
+    _no_unknown(t, AXIS_FIELDS, where)
+    if "target" not in t:
+        raise PanelError(f"{where}.target: missing (the preferred value of {measure})")
+    kw = {"target": _number(t["target"], f"{where}.target")}
+    for k in ("weight", "scale"):
+        if k in t:
+            kw[k] = _number(t[k], f"{where}.{k}")
+    if kw.get("weight", 1.0) < 0:
+        raise PanelError(f"{where}.weight: must be >= 0, got {kw['weight']}")
+    if kw.get("scale", 1.0) <= 0:
+        raise PanelError(f"{where}.scale: must be > 0, got {kw['scale']}")
+    units = t.get("units", "z")
+    if units not in UNITS:
+        raise PanelError(f"{where}.units: must be one of {', '.join(map(repr, UNITS))}, got {units!r}")
+    return Axis(measure, units=units, **kw)
+
+
+def _user(raw, defaults: dict, where: str, source: str) -> OracleUser:
+    u = _table(raw, where)
+    name = u.get("name")
+    if not isinstance(name, str) or not name.strip():
+        raise PanelError(f"{where}.name: required, a non-empty string; got {name!r}")
+    where = f"{where} ({name!r})"
+    _no_unknown(u, USER_FIELDS, where)
+    desc = u.get("description")
+    if not isinstance(desc, str) or not desc.strip() or "\n" in desc:
+        raise PanelError(f"{where}.description: required, one line of text; got {desc!r}")
+    kw = {}
+    for k in ("temperature", "mistake_rate", "both_threshold"):
+        if k in u or k in defaults:
+            src = f"{where}.{k}" if k in u else f"{source}: defaults.{k}"
+            kw[k] = _number(u.get(k, defaults.get(k)), src)
+    if kw.get("temperature", 1.0) <= 0:
+        raise PanelError(f"{where}.temperature: must be > 0, got {kw['temperature']}")
+    if not 0.0 <= kw.get("mistake_rate", 0.0) <= 1.0:
+        raise PanelError(f"{where}.mistake_rate: must lie in [0, 1], got {kw['mistake_rate']}")
+    if kw.get("both_threshold", 0.0) < 0:
+        raise PanelError(f"{where}.both_threshold: must be >= 0, got {kw['both_threshold']}")
+    seed = u.get("seed", zlib.crc32(name.encode("utf-8")))
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise PanelError(f"{where}.seed: expected a non-negative integer, got {seed!r}")
+    base_gate = defaults.get("gate")
+    if "gate" in u:
+        gate = _gate(u["gate"], f"{where}.gate", base_gate if isinstance(base_gate, dict) else None)
+    elif base_gate is not None:
+        gate = _gate(base_gate, f"{source}: defaults.gate", None)
+    else:
+        gate = Gate()
+    if "axes" not in u:
+        raise PanelError(f"{where}.axes: missing (a table of measurement = {{target, weight, ...}})")
+    axes_t = _table(u["axes"], f"{where}.axes")
+    if not axes_t:
+        raise PanelError(f"{where}.axes: a user needs at least one axis")
+    axes = tuple(_axis(m, v, f"{where}.axes.{m}") for m, v in axes_t.items())
+    try:
+        return OracleUser(name=name, description=desc, axes=axes, gate=gate, seed=seed, **kw)
+    except ValueError as exc:  # a rule the checks above do not cover
+        raise PanelError(f"{where}: {exc}") from None
+
+
+def parse_panel(data, source: str = "panel") -> list[OracleUser]:
+    """Users from panel data (the parsed TOML/JSON), with errors naming ``source`` and the field."""
+    data = _table(data, source)
+    _no_unknown(data, TOP_FIELDS, source)
+    if "title" in data and not isinstance(data["title"], str):
+        raise PanelError(f"{source}: title: expected a string, got {data['title']!r}")
+    defaults = _table(data.get("defaults", {}), f"{source}: defaults")
+    _no_unknown(defaults, DEFAULT_FIELDS, f"{source}: defaults")
+    users = data.get("users")
+    if not isinstance(users, list) or not users:
+        raise PanelError(f"{source}: users: required, a non-empty list of user tables ([[users]] in TOML)")
+    out = [_user(u, defaults, f"{source}: users[{i}]", source) for i, u in enumerate(users)]
+    names = [u.name for u in out]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise PanelError(f"{source}: users: duplicate name(s) {', '.join(map(repr, dup))}")
+    return out
+
+
+# --------------------------------------------------------------------------- writing
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v) if isinstance(v, int) else repr(float(v))
+    if isinstance(v, str):
+        return json.dumps(v, ensure_ascii=False)  # a TOML basic string
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + " }"
+    raise TypeError(f"cannot write {v!r} to TOML")
+
+
+def panel_to_toml(users: list[OracleUser], title: str | None = None) -> str:
+    lines = ["# A panel of oracle users (oracles.panel); see oracles/panel.py for the format.", ""]
+    if title:
+        lines += [f"title = {_toml_value(title)}", ""]
+    for u in users:
+        d = u.to_dict()
+        lines.append("[[users]]")
+        for k in ("name", "description", "seed", "temperature", "mistake_rate", "both_threshold"):
+            lines.append(f"{k} = {_toml_value(d[k])}")
+        if d["gate"] is False:
+            lines.append("gate = false")
+        else:
+            lines.append(f"gate = {_toml_value(d['gate'])}")
+        lines.append("[users.axes]")
+        for m, a in d["axes"].items():
+            lines.append(f"{m} = {_toml_value(a)}")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def save_panel(users: list[OracleUser], path, title: str | None = None) -> Path:
+    """Write users to a ``.toml`` or ``.json`` panel file that :func:`load_panel` reads back."""
+    path = Path(path)
+    if path.suffix.lower() == ".toml":
+        text = panel_to_toml(users, title)
+    elif path.suffix.lower() == ".json":
+        data = {"title": title} if title else {}
+        data["users"] = [u.to_dict() for u in users]
+        text = json.dumps(data, indent=2) + "\n"
+    else:
+        raise PanelError(f"{path}: a panel file must end in .toml or .json")
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(prog="python -m oracles.panel", description=__doc__.split("\n")[0])
+    ap.add_argument("panel", nargs="?", help="panel file (default: the default ten users)")
+    ap.add_argument("--dump", metavar="PATH", help="write the panel to PATH (.toml or .json) to edit")
+    args = ap.parse_args(argv)
+    users = load_panel(args.panel)
+    for u in users:
+        print(u.summary())
+    if args.dump:
+        print(f"wrote {save_panel(users, args.dump)}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,1 @@
+"""Panel files shipped with the oracles (``default.toml``: the ten default users)."""

@@ -1,0 +1,370 @@
+"""An oracle user: a synthetic participant who chooses between two written numerals by taste.
+
+It stands in for one of the ten people of paper 000 and answers the learner's pair
+comparisons through :class:`hitl.feedback.FeedbackSource`.  It sees images only.
+
+**Utility.**  Each user weighs a few style *axes* (``oracles.style`` measurements): an axis has
+a preferred ``target``, a ``scale`` and a ``weight``.  In ``"z"`` units (the default) the
+measurement is first standardised per numeral against ordinary handwriting (median and spread
+on the MNIST training digits, :func:`oracles.style.reference_stats`), so ``target = 2`` means
+"two spreads above the typical writer's value for this numeral"; ``"raw"`` units use the
+measurement itself (degrees for ``slant``).  With ``d = (value - target) / scale`` clipped to
+``[-4, 4]`` the axis contributes the pseudo-Huber term ``-weight * (sqrt(1 + d^2) - 1)``:
+quadratic near the target, linear farther away (a smooth slope the learner can climb),
+bounded below by ``-weight * (sqrt(17) - 1)``.
+
+**Legibility gate.**  The legibility judge (:mod:`oracles.legibility`) gives ``p``, the
+classifier's probability that the image shows the asked numeral, and ``a``, the image's
+atypicality (spreads beyond the 99th percentile of real digits of the numeral in the
+classifier's feature space).  An image is *illegible* when ``p < gate.illegible`` or
+``a > gate.atypical``.  A legible image loses
+``gate.weight * max(0, log(gate.confident) - log p) + gate.typical_weight * max(0, a)``:
+nothing when it reads confidently as an ordinary form of the numeral, more the less it does
+(a slope the learner can climb).  An illegible image is judged on legibility alone: from a
+floor below the lowest utility any legible image can have, it loses
+``gate.weight * max(0, log(gate.illegible) - log p) + gate.typical_weight * max(0, a - gate.atypical)``,
+so it ranks below every legible image of the numeral and still shows the way back.
+
+**Answer model** for a pair (left, right), in this order:
+
+1. both illegible (gated user): ``Neither``;
+2. exactly one illegible: the legible one, always (no mistakes: an illegible image never wins);
+3. ``|u_left - u_right| <= both_threshold``: ``Both``;
+4. otherwise ``Left`` with probability ``(1 - mistake_rate) * P + mistake_rate / 2`` and
+   ``Right`` otherwise, where ``P = exp(u_l/T) / (exp(u_l/T) + exp(u_r/T))`` is the
+   Bradley-Terry probability of paper 000 eq. 1 with temperature ``T`` (:meth:`prob_left`),
+   and a mistake is a uniformly random click, as in the human model of Christiano et al.
+   (paper 000's ref. [26]).
+
+The random draw of each answer is a function of (user seed, ``query.run``,
+``query.numeral``, ``query.iteration``, ``query.index``) only: ``np.random.default_rng`` seeded
+with ``[seed, crc32(run), numeral, iteration, index]``.  A replayed or resumed study, in any
+process and in any order, gets identical answers.
+"""
+from __future__ import annotations
+
+import hashlib
+import math
+import zlib
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from typing import ClassVar, Sequence
+
+import numpy as np
+
+from hitl.feedback import Answer, Query
+from oracles import style
+from oracles import legibility
+
+CLIP = 4.0  # an axis stops getting worse this many scales away from its target
+TERM_MAX = math.sqrt(1.0 + CLIP * CLIP) - 1.0  # the most one unit of axis weight can cost
+FLOOR_MARGIN = 1.0  # illegible images sit at least this far below every legible one
+UNITS = ("z", "raw")
+ANSWERS = (Answer.LEFT, Answer.RIGHT, Answer.BOTH, Answer.NEITHER)  # columns of answer_probabilities
+
+
+@dataclass(frozen=True)
+class Axis:
+    """One strongly or weakly held taste: ``measure`` close to ``target`` (see module doc)."""
+
+    measure: str
+    target: float
+    weight: float = 1.0
+    scale: float = 1.0
+    units: str = "z"
+
+    def __post_init__(self):
+        if self.measure not in style.MEASUREMENTS:
+            raise ValueError(f"axis measure {self.measure!r} is not one of {', '.join(style.NAMES)}")
+        if self.units not in UNITS:
+            raise ValueError(f"axis {self.measure}: units must be 'z' or 'raw'; got {self.units!r}")
+        for name in ("target", "weight", "scale"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ValueError(f"axis {self.measure}: {name} must be a finite number; got {v!r}")
+        if self.weight < 0:
+            raise ValueError(f"axis {self.measure}: weight must be >= 0; got {self.weight}")
+        if self.scale <= 0:
+            raise ValueError(f"axis {self.measure}: scale must be > 0; got {self.scale}")
+
+    def distance(self, values: np.ndarray, numerals: np.ndarray) -> np.ndarray:
+        """Signed distance from the target in scales, clipped to [-CLIP, CLIP] (NaN -> CLIP)."""
+        v = np.asarray(values, np.float64)
+        if self.units == "z":
+            v = style.reference_stats().standardise(self.measure, v, numerals)
+        d = (v - self.target) / self.scale
+        return np.clip(np.nan_to_num(d, nan=CLIP), -CLIP, CLIP)
+
+    def term(self, values: np.ndarray, numerals: np.ndarray) -> np.ndarray:
+        """This axis's share of the utility, in ``[-weight * TERM_MAX, 0]``."""
+        d = self.distance(values, numerals)
+        return -self.weight * (np.sqrt(1.0 + d * d) - 1.0)
+
+
+@dataclass(frozen=True)
+class Gate:
+    """The legibility gate (see module doc).  Probabilities are of the asked numeral."""
+
+    weight: float = 3.0  # utility lost per unit of log-probability below `confident`
+    confident: float = 0.95  # reading at least this surely costs nothing
+    illegible: float = 0.5  # below this probability the image does not read as the numeral
+    typical_weight: float = 1.0  # utility lost per spread of atypicality beyond real digits'
+    atypical: float = 1.0  # above this atypicality the image reads as no real digit
+
+    def __post_init__(self):
+        for name in ("weight", "confident", "illegible", "typical_weight", "atypical"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ValueError(f"gate {name} must be a finite number; got {v!r}")
+        if self.weight < 0 or self.typical_weight < 0:
+            raise ValueError(f"gate weights must be >= 0; got {self.weight}, {self.typical_weight}")
+        if self.atypical < 0:
+            raise ValueError(f"gate atypical must be >= 0; got {self.atypical}")
+        if not 0.0 < self.illegible <= self.confident <= 1.0:
+            raise ValueError(f"gate needs 0 < illegible <= confident <= 1; got illegible="
+                             f"{self.illegible}, confident={self.confident}")
+
+
+class _PerceptionCache:
+    """Measurements and legibility of recent batches, keyed by the images' content: ten users
+    judging the same images (a survey, a panel-wide comparison) measure them once."""
+
+    def __init__(self, size: int = 16):
+        self.size = size
+        self._store: OrderedDict[bytes, tuple[dict, np.ndarray, np.ndarray]] = OrderedDict()
+
+    def __call__(self, x: np.ndarray, nums: np.ndarray) -> tuple[dict, np.ndarray, np.ndarray]:
+        """(measurements, p of the numeral, atypicality) of images ``[B, 28, 28]``."""
+        key = hashlib.blake2b(x.tobytes() + nums.tobytes(), digest_size=16).digest()
+        hit = self._store.get(key)
+        if hit is not None:
+            self._store.move_to_end(key)
+            return hit
+        # identical images in one batch (a pair set drawn from a few images) are judged once
+        rows = np.concatenate([x.reshape(len(x), -1).view(np.uint8),
+                               nums.astype(np.int64).reshape(-1, 1).view(np.uint8)], axis=1)
+        rows = np.ascontiguousarray(rows).view(np.dtype((np.void, rows.shape[1]))).ravel()
+        _, first, inverse = np.unique(rows, return_index=True, return_inverse=True)
+        xu, nu = x[first], nums[first]
+        m, p, atyp = style.measure(xu, nu), *legibility.read(xu, nu)
+        result = ({k: v[inverse] for k, v in m.items()}, p[inverse], atyp[inverse])
+        self._store[key] = result
+        while len(self._store) > self.size:
+            self._store.popitem(last=False)
+        return result
+
+
+perceive = _PerceptionCache()
+
+
+def _stack(images) -> np.ndarray:
+    return style.as_images(images)
+
+
+def _nonneg_int(value, what: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+        raise ValueError(f"query {what} must be a non-negative integer to seed the answer; got {value!r}")
+    return int(value)
+
+
+@dataclass(frozen=True)
+class OracleUser:
+    """A synthetic participant (``hitl.feedback.FeedbackSource`` of kind ``"oracle"``)."""
+
+    name: str
+    description: str
+    axes: tuple[Axis, ...]
+    gate: Gate | None = field(default_factory=Gate)
+    temperature: float = 1.0
+    mistake_rate: float = 0.05
+    both_threshold: float = 0.1
+    seed: int = 0
+
+    kind: ClassVar[str] = "oracle"
+
+    def __post_init__(self):
+        if not isinstance(self.name, str) or not self.name.strip():
+            raise ValueError(f"a user needs a non-empty name; got {self.name!r}")
+        if not isinstance(self.description, str) or "\n" in self.description:
+            raise ValueError(f"user {self.name}: description must be one line of text")
+        object.__setattr__(self, "axes", tuple(self.axes))
+        seen = [a.measure for a in self.axes]
+        if len(set(seen)) != len(seen):
+            raise ValueError(f"user {self.name}: an axis appears twice in {seen}")
+        if not (isinstance(self.temperature, (int, float)) and self.temperature > 0):
+            raise ValueError(f"user {self.name}: temperature must be > 0; got {self.temperature!r}")
+        if not (isinstance(self.mistake_rate, (int, float)) and 0.0 <= self.mistake_rate <= 1.0):
+            raise ValueError(f"user {self.name}: mistake_rate must lie in [0, 1]; got {self.mistake_rate!r}")
+        if not (isinstance(self.both_threshold, (int, float)) and self.both_threshold >= 0):
+            raise ValueError(f"user {self.name}: both_threshold must be >= 0; got {self.both_threshold!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
+            raise ValueError(f"user {self.name}: seed must be a non-negative integer; got {self.seed!r}")
+
+    # ------------------------------------------------------------------ judgement of images
+    @property
+    def gated(self) -> bool:
+        return self.gate is not None
+
+    @property
+    def utility_floor(self) -> float:
+        """Utilities of illegible images lie below this; every legible image's lie above it."""
+        style_min = -sum(a.weight for a in self.axes) * TERM_MAX
+        g = self.gate
+        gate_min = -(g.weight * math.log(g.confident / g.illegible) + g.typical_weight * g.atypical) if g else 0.0
+        return style_min + gate_min - FLOOR_MARGIN
+
+    def _judge(self, images, numeral) -> tuple[np.ndarray, np.ndarray]:
+        """(utility ``[B]``, legible ``[B]`` bool) of a batch."""
+        x = _stack(images)
+        nums = style.as_numerals(numeral, len(x))
+        measures, p, atyp = perceive(x, nums)
+        return self._utility(measures, p, atyp, nums)
+
+    def _utility(self, measures: dict, p: np.ndarray, atyp: np.ndarray,
+                 nums: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        u = np.zeros(len(nums), np.float64)
+        for a in self.axes:
+            u += a.term(measures[a.measure], nums)
+        if self.gate is None:
+            return u, np.ones(len(nums), bool)
+        g = self.gate
+        logp = np.log(np.maximum(p, 1e-12))
+        u = (u - g.weight * np.maximum(0.0, math.log(g.confident) - logp)
+             - g.typical_weight * np.maximum(0.0, atyp))
+        legible = (p >= g.illegible) & (atyp <= g.atypical)
+        below = (self.utility_floor - g.weight * np.maximum(0.0, math.log(g.illegible) - logp)
+                 - g.typical_weight * np.maximum(0.0, atyp - g.atypical))
+        return np.where(legible, u, below), legible
+
+    def utility(self, images, numeral) -> np.ndarray:
+        """Deterministic utility of each image as the numeral, including the legibility gate."""
+        return self._judge(images, numeral)[0]
+
+    def legible(self, images, numeral) -> np.ndarray:
+        """Whether each image reads as the numeral (all True for an ungated user)."""
+        return self._judge(images, numeral)[1]
+
+    def prob_left(self, left_images, right_images, numeral) -> np.ndarray:
+        """Bradley-Terry probability that left is preferred (paper 000 eq. 1 with temperature),
+        before mistakes and the Both / Neither thresholds."""
+        ul, _ = self._judge(left_images, numeral)
+        ur, _ = self._judge(right_images, numeral)
+        if len(ul) != len(ur):
+            raise ValueError(f"{len(ul)} left images but {len(ur)} right images")
+        return _bt(ul - ur, self.temperature)
+
+    # ------------------------------------------------------------------ the answer model
+    def _answer_probs(self, ul, ur, ll, lr) -> np.ndarray:
+        """``[B, 4]`` probabilities of (Left, Right, Both, Neither), the answer model's rules."""
+        q = (1.0 - self.mistake_rate) * _bt(ul - ur, self.temperature) + 0.5 * self.mistake_rate
+        out = np.zeros((len(ul), 4))
+        out[:, 0], out[:, 1] = q, 1.0 - q
+        tie = np.abs(ul - ur) <= self.both_threshold
+        out[tie] = (0.0, 0.0, 1.0, 0.0)
+        if self.gated:
+            out[ll & ~lr] = (1.0, 0.0, 0.0, 0.0)
+            out[~ll & lr] = (0.0, 1.0, 0.0, 0.0)
+            out[~ll & ~lr] = (0.0, 0.0, 0.0, 1.0)
+        return out
+
+    def answer_probabilities(self, left_images, right_images, numeral) -> np.ndarray:
+        """Exact ``[B, 4]`` probabilities of the answers (columns: Left, Right, Both, Neither)."""
+        ul, ll = self._judge(left_images, numeral)
+        ur, lr = self._judge(right_images, numeral)
+        if len(ul) != len(ur):
+            raise ValueError(f"{len(ul)} left images but {len(ur)} right images")
+        return self._answer_probs(ul, ur, ll, lr)
+
+    def draw(self, query: Query) -> float:
+        """The query's uniform draw in [0, 1): a function of (seed, run, numeral, iteration,
+        index) only, stable across processes (crc32, never Python's salted ``hash``)."""
+        key = [int(self.seed), zlib.crc32(str(query.run).encode("utf-8")),
+               _nonneg_int(query.numeral, "numeral"), _nonneg_int(query.iteration, "iteration"),
+               _nonneg_int(query.index, "index")]
+        return float(np.random.default_rng(key).random())
+
+    def answer_batch(self, queries: Sequence[Query]) -> list[Answer]:
+        """Answer many queries at once (one measurement pass, one classifier pass)."""
+        queries = list(queries)
+        if not queries:
+            return []
+        left = np.stack([_stack(q.left)[0] for q in queries])
+        right = np.stack([_stack(q.right)[0] for q in queries])
+        nums = np.array([_nonneg_int(q.numeral, "numeral") for q in queries], np.int64)
+        u, legible = self._judge(np.concatenate([left, right]), np.concatenate([nums, nums]))
+        b = len(queries)
+        probs = self._answer_probs(u[:b], u[b:], legible[:b], legible[b:])
+        draws = np.array([self.draw(q) for q in queries])
+        # Both and Neither are certain where they apply; elsewhere Left iff draw < P(Left)
+        pick = np.where(probs[:, 3] == 1.0, 3, np.where(probs[:, 2] == 1.0, 2,
+                                                        np.where(draws < probs[:, 0], 0, 1)))
+        return [ANSWERS[i] for i in pick]
+
+    def answer(self, query: Query) -> Answer:
+        return self.answer_batch([query])[0]
+
+    # ------------------------------------------------------------------ comparisons of sets
+    def win_rate(self, images_a, images_b, numeral, pairing: str = "all",
+                 judgement: str = "considered") -> float:
+        """Fraction of decisive judgements in which an image of set a beats one of set b.
+
+        ``pairing="all"`` compares every image of a with every image of b; ``"paired"``
+        compares a[i] with b[i] (equal sizes).  ``judgement="considered"`` is the user's
+        noise-free opinion: a pair is decisive unless both are illegible (Neither) or the
+        utilities are within ``both_threshold`` (Both), and the better one wins (a legible one
+        always beats an illegible one).  ``judgement="answers"`` is the expected share of Left
+        among the answer model's Left/Right answers, temperature and mistakes included.
+        Returns NaN when no pair is decisive."""
+        ua, la = self._judge(images_a, numeral)
+        ub, lb = self._judge(images_b, numeral)
+        if pairing == "all":
+            na, nb = len(ua), len(ub)
+            ua, la = np.repeat(ua, nb), np.repeat(la, nb)
+            ub, lb = np.tile(ub, na), np.tile(lb, na)
+        elif pairing == "paired":
+            if len(ua) != len(ub):
+                raise ValueError(f"paired win rate needs equal sizes; got {len(ua)} and {len(ub)}")
+        else:
+            raise ValueError(f"pairing must be 'all' or 'paired'; got {pairing!r}")
+        if judgement == "answers":
+            p = self._answer_probs(ua, ub, la, lb)
+            decisive = p[:, 0] + p[:, 1]
+            return float(p[:, 0].sum() / decisive.sum()) if decisive.sum() > 0 else float("nan")
+        if judgement != "considered":
+            raise ValueError(f"judgement must be 'considered' or 'answers'; got {judgement!r}")
+        win, lose = self.considered(ua, ub, la, lb)
+        n = win.sum() + lose.sum()
+        return float(win.sum() / n) if n else float("nan")
+
+    def considered(self, ua, ub, la, lb) -> tuple[np.ndarray, np.ndarray]:
+        """Noise-free judgement of pairs from utilities and legibility: (a wins, b wins)."""
+        diff = ua - ub
+        win = diff > self.both_threshold
+        lose = diff < -self.both_threshold
+        if self.gated:
+            win = np.where(la != lb, la, win & la)
+            lose = np.where(la != lb, lb, lose & lb)
+        return win, lose
+
+    # ------------------------------------------------------------------ description
+    def to_dict(self) -> dict:
+        """The user as panel-file data (see ``oracles.panel``)."""
+        d = {"name": self.name, "description": self.description, "seed": int(self.seed),
+             "temperature": float(self.temperature), "mistake_rate": float(self.mistake_rate),
+             "both_threshold": float(self.both_threshold)}
+        g = self.gate
+        d["gate"] = ({"weight": g.weight, "confident": g.confident, "illegible": g.illegible,
+                      "typical_weight": g.typical_weight, "atypical": g.atypical} if g else False)
+        d["axes"] = {a.measure: {"target": a.target, "weight": a.weight, "scale": a.scale, "units": a.units}
+                     for a in self.axes}
+        return d
+
+    def summary(self) -> str:
+        axes = ", ".join(f"{a.measure} -> {a.target:+g}{' ' + style.MEASUREMENTS[a.measure].unit if a.units == 'raw' else 'z'}"
+                         f" (w {a.weight:g})" for a in self.axes)
+        return f"{self.name}: {self.description} [{axes}]"
+
+
+def _bt(delta: np.ndarray, temperature: float) -> np.ndarray:
+    """``exp(u1/T) / (exp(u1/T) + exp(u2/T))`` as a function of ``u1 - u2``, overflow-free."""
+    return 0.5 * (1.0 + np.tanh(np.asarray(delta, np.float64) / (2.0 * temperature)))
