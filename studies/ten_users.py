@@ -320,20 +320,22 @@ def evaluate_and_report(study: StudyConfig, cfg: HitlConfig, users, images: dict
     intra_mean = float(np.diag(inter_user).mean()) if len(seeds) > 1 else float("nan")
 
     # win rates judged by each oracle; survey
-    win_nopref, win_matrix, grades = {}, np.zeros((len(names), len(names))), {}
+    win_nopref, grades = {}, {}
+    wins = np.full((len(names), len(names), len(nums)), 0.5)
     for i, u in enumerate(users):
         w = []
         g = []
-        for d in nums:
+        for t, d in enumerate(nums):
             own = np.concatenate([images[f"{u.name}/{d}/s{s}"] for s in seeds])
             ref = np.concatenate([images[f"nopref/{d}/s{s}"] for s in seeds])
             w.append(u.win_rate(own, ref, d))
             g.append(GRADES.index(survey(u, own, ref, d)))
             for j, v in enumerate(names):
-                other = np.concatenate([images[f"{v}/{d}/s{s}"] for s in seeds])
-                win_matrix[i, j] += (u.win_rate(own, other, d) if i != j else 0.5) / len(nums)
-        win_nopref[u.name] = float(np.mean(w))
+                if i != j:
+                    wins[i, j, t] = u.win_rate(own, np.concatenate([images[f"{v}/{d}/s{s}"] for s in seeds]), d)
+        win_nopref[u.name] = float(np.nanmean(w))  # NaN: no decisive comparison for a numeral
         grades[u.name] = GRADES[int(np.median(g))]
+    win_matrix = np.nanmean(wins, 2)  # NaN: no decisive comparison for that numeral
     h_acc = {u: float(np.mean([meta["h_accuracy"][f"{u}/{d}/s{s}"] for d in nums for s in seeds
                                if f"{u}/{d}/s{s}" in meta["h_accuracy"]] or [np.nan])) for u in names}
 
