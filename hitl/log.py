@@ -1,7 +1,10 @@
 """The comparison log (DESIGN decision 6): every answer, committed the moment it is given.
 
-SQLite from the standard library in WAL mode with ``synchronous=FULL``: one committed row per
-answer, so nothing a person answered is lost to a crash, a SIGKILL or Ctrl-C.  A row holds who
+SQLite from the standard library in WAL mode with ``synchronous=FULL``: one row per answer, a
+person's answers each committed as its key is pressed, so nothing a person answered is lost to
+a crash, a SIGKILL or Ctrl-C (a synthetic source's round of K answers is committed in one
+transaction before the learner uses any of it: it is reproducible, and one fsync per answer
+was half the cost of a preference round).  A row holds who
 answered, which run, numeral, iteration and pair (k), both images as 8-bit PNG (exactly what
 was shown: the learner trains on the same quantised images, so a replay is bit-identical), the
 raw trajectories, the answer and its mu, the source (oracle / human / replay) and the time.
@@ -18,6 +21,7 @@ Sources built on the log:
 from __future__ import annotations
 
 import json
+from contextlib import contextmanager
 import sqlite3
 import time
 from dataclasses import dataclass
@@ -167,6 +171,18 @@ class ComparisonLog:
              answer.value, answer.mu, source, time.time(), json.dumps(extra)))
         return int(cur.lastrowid)
 
+    @contextmanager
+    def transaction(self):
+        """Several records committed together (one fsync): for synthetic sources, whose answers
+        are reproducible; a person's answers are committed one by one."""
+        self.db.execute("BEGIN IMMEDIATE")
+        try:
+            yield self
+        except BaseException:
+            self.db.execute("ROLLBACK")
+            raise
+        self.db.execute("COMMIT")
+
     def delete(self, row_id: int) -> None:
         self.db.execute("DELETE FROM answers WHERE id = ?", (int(row_id),))
 
@@ -292,11 +308,13 @@ class LoggedSource:
         if missing:
             fresh = answer_all(self.source, missing)
             it = iter(fresh)
-            for i, q in enumerate(queries):
-                if out[i] is None:
-                    a = next(it)
-                    self.log.record(q, a, self.kind, q.extra.get("left_traj"), q.extra.get("right_traj"))
-                    out[i] = a
+            # the round's answers are committed together before the learner sees any of them
+            with self.log.transaction():
+                for i, q in enumerate(queries):
+                    if out[i] is None:
+                        a = next(it)
+                        self.log.record(q, a, self.kind, q.extra.get("left_traj"), q.extra.get("right_traj"))
+                        out[i] = a
             self.asked += len(missing)
         return out  # type: ignore[return-value]
 
