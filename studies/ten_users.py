@@ -319,22 +319,22 @@ def evaluate_and_report(study: StudyConfig, cfg: HitlConfig, users, images: dict
     inter_mean = float(inter_user[off].mean()) if len(names) > 1 else float("nan")
     intra_mean = float(np.diag(inter_user).mean()) if len(seeds) > 1 else float("nan")
 
-    # win rates judged by each oracle; survey
-    win_nopref, grades = {}, {}
+    # win rates judged by each oracle; survey.  Numeral-major, so that the oracles' perception
+    # cache measures each set of writing once for all ten judges.
     wins = np.full((len(names), len(names), len(nums)), 0.5)
-    for i, u in enumerate(users):
-        w = []
-        g = []
-        for t, d in enumerate(nums):
-            own = np.concatenate([images[f"{u.name}/{d}/s{s}"] for s in seeds])
-            ref = np.concatenate([images[f"nopref/{d}/s{s}"] for s in seeds])
-            w.append(u.win_rate(own, ref, d))
-            g.append(GRADES.index(survey(u, own, ref, d)))
+    w_nopref = np.zeros((len(names), len(nums)))
+    g_idx = np.zeros((len(names), len(nums)), int)
+    for t, d in enumerate(nums):
+        sets = {v: np.concatenate([images[f"{v}/{d}/s{s}"] for s in seeds]) for v in names + ["nopref"]}
+        for i, u in enumerate(users):
+            w_nopref[i, t] = u.win_rate(sets[u.name], sets["nopref"], d)
+            g_idx[i, t] = GRADES.index(survey(u, sets[u.name], sets["nopref"], d))
             for j, v in enumerate(names):
                 if i != j:
-                    wins[i, j, t] = u.win_rate(own, np.concatenate([images[f"{v}/{d}/s{s}"] for s in seeds]), d)
-        win_nopref[u.name] = float(np.nanmean(w))  # NaN: no decisive comparison for a numeral
-        grades[u.name] = GRADES[int(np.median(g))]
+                    wins[i, j, t] = u.win_rate(sets[u.name], sets[v], d)
+    # NaN: no decisive comparison for a numeral
+    win_nopref = {u: float(np.nanmean(w_nopref[i])) for i, u in enumerate(names)}
+    grades = {u: GRADES[int(np.median(g_idx[i]))] for i, u in enumerate(names)}
     win_matrix = np.nanmean(wins, 2)  # NaN: no decisive comparison for that numeral
     h_acc = {u: float(np.mean([meta["h_accuracy"][f"{u}/{d}/s{s}"] for d in nums for s in seeds
                                if f"{u}/{d}/s{s}" in meta["h_accuracy"]] or [np.nan])) for u in names}
