@@ -48,7 +48,7 @@ class GanHyper:
     K: int = 784  # pixel positions of the 28x28 frame (eq. 2)
     d_hidden: int = 128  # D: 784-128-1 (section II-B)
     batch: int = 64  # strokes per g-step; fake images per d-step equal the real ones
-    lr_g: float = 3e-4  # Adam (section II-D names Adam and RMSprop)
+    lr_g: float = 5e-4  # Adam (section II-D names Adam and RMSprop)
     lr_d: float = 2e-4
     baseline: str = "normalised"
     entropy_bonus: float = 0.0  # 0 = the paper's objective
@@ -173,7 +173,8 @@ class StrokeGAN:
     @torch.no_grad()
     def entropy(self, n: int = 256) -> float:
         """Mean entropy (nats) of G's softmaxes per stroke: how diverse its writing still is."""
-        return float(self._entropy(*self.G(self.noise(n))).mean())
+        z = self.noise(n, torch.Generator().manual_seed(0))  # not the training stream
+        return float(self._entropy(*self.G(z)).mean())
 
     def images(self, trajectory: np.ndarray) -> torch.Tensor:
         return torch.as_tensor(np.asarray(self.write(trajectory), dtype=np.float32))

@@ -1,0 +1,150 @@
+"""Paper 001's GAN calligraphy robot: networks, sampling, policy gradient, reduced training."""
+import json
+
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+
+from hitl.strokes_gan import GanHyper, StrokeDiscriminator, StrokeGAN, StrokeGenerator, positions_to_xy, \
+    widths_to_pressure
+from sim.writers import FastWriter
+from studies import strokes_gan as study
+from studies.strokes_report import prepare
+
+
+@pytest.fixture(scope="module")
+def bench():
+    torch.set_num_threads(1)
+    return prepare(per_type=400, seed=0, judge_seed=202, judge_epochs=8)
+
+
+def _write():
+    w = FastWriter(n_points=5)
+    return lambda xi: w.write(xi).images
+
+
+def test_generator_outputs_eq1_softmaxes():
+    hp = GanHyper()
+    g = StrokeGenerator(hp)
+    assert g.hidden.out_features == 128 * 5  # 128 T_N hidden neurons (section II-C)
+    assert g.out.out_features == 784 * 5 + 20 * 5  # eq. 1: N_output = 784 T_N + R_N T_N
+    pos, wid = g(torch.zeros(3, 128))
+    assert pos.shape == (3, 5, 784) and wid.shape == (3, 5, 20)
+
+
+def test_discriminator_is_784_128_1():
+    d = StrokeDiscriminator()
+    assert [tuple(p.shape) for p in d.parameters()] == [(128, 784), (128,), (1, 128), (1,)]
+    assert d(torch.zeros(4, 1, 28, 28)).shape == (4,)
+
+
+def test_positions_and_widths_map_exactly():
+    idx = torch.tensor([0, 27, 28, 783, 14 * 28 + 3])
+    np.testing.assert_array_equal(positions_to_xy(idx).numpy(), [[0.5, 0.5], [27.5, 0.5], [0.5, 1.5], [27.5, 27.5],
+                                                                 [3.5, 14.5]])
+    np.testing.assert_allclose(widths_to_pressure(torch.tensor([0, 9, 19]), 20).numpy(), [0.25, 2.5, 5.0])
+
+
+def test_sampled_strokes_follow_the_softmaxes_and_log_prob_is_their_sum():
+    gan = StrokeGAN(_write(), seed=0)
+    with torch.no_grad():  # a generator that prefers pixel 100 and width 3 for every point
+        gan.G.out.weight.zero_()
+        gan.G.out.bias.zero_()
+        gan.G.out.bias[torch.arange(5) * 784 + 100] = 6.0
+        gan.G.out.bias[784 * 5 + torch.arange(5) * 20 + 3] = 4.0
+    s = gan.sample(2000)
+    p_pos = np.exp(6) / (np.exp(6) + 783)
+    p_wid = np.exp(4) / (np.exp(4) + 19)
+    assert (s.positions == 100).float().mean().item() == pytest.approx(p_pos, abs=0.02)
+    assert (s.widths == 3).float().mean().item() == pytest.approx(p_wid, abs=0.02)
+    # the trajectory the robot gets is the sampled pixel centres and width pressures
+    np.testing.assert_allclose(s.trajectory[..., :2], positions_to_xy(s.positions).numpy())
+    lp = gan.log_prob(s)
+    pos_logits, wid_logits = gan.G(s.z)
+    manual = sum(F.log_softmax(pos_logits[:, i], -1).gather(1, s.positions[:, i:i + 1]).squeeze(1)
+                 + F.log_softmax(wid_logits[:, i], -1).gather(1, s.widths[:, i:i + 1]).squeeze(1) for i in range(5))
+    torch.testing.assert_close(lp, manual)  # log prod_i G(z)_i (eqs. 7, 9)
+
+
+@pytest.mark.parametrize("baseline", ["none", "normalised"])
+def test_policy_gradient_raises_the_probability_of_rewarded_strokes(baseline):
+    """Eqs. 9-10 ascend the reward: reward strokes that start in the left half of the frame."""
+    gan = StrokeGAN(_write(), GanHyper(lr_g=1e-3, baseline=baseline), seed=1)
+    last = {}  # the reward sees the sampled trajectory, not the image
+
+    def images(traj):
+        last["traj"] = traj
+        return torch.zeros(len(traj), 1, 28, 28)
+
+    gan.images = images
+    gan.reward = lambda imgs: torch.as_tensor((last["traj"][:, 0, 0] < 14).astype(np.float32))
+    gen = torch.Generator().manual_seed(5)
+    before = (gan.sample(1000, gen=gen).trajectory[:, 0, 0] < 14).mean()
+    for _ in range(60):
+        gan.g_step()
+    after = (gan.sample(1000, gen=gen).trajectory[:, 0, 0] < 14).mean()
+    assert before == pytest.approx(0.5, abs=0.06)
+    assert after > 0.8
+
+
+def test_bad_stroke_type_in_the_study_config_lists_valid_names(tmp_path):
+    with pytest.raises(SystemExit):
+        study.main(["--types", "horizontal,vertical_hook", "--out", str(tmp_path)])
+    with pytest.raises(study.ConfigError) as err:
+        study.StrokesGanConfig(types="dot")
+    for name in ("horizontal", "short_left_falling", "horizontal_left_falling", "right_falling",
+                 "long_left_falling", "vertical_turn_right_hook"):
+        assert name in str(err.value)
+
+
+def test_config_file_and_command_line_override_defaults(tmp_path):
+    cfgfile = tmp_path / "gan.toml"
+    cfgfile.write_text('[strokes_gan]\nepoch_scale = 0.5\nlr_g = 0.001\ntypes = "horizontal"\n')
+    fields = study.StrokesGanConfig.__dataclass_fields__
+    args = study.argparse.Namespace(config=str(cfgfile), **{f: None for f in fields})
+    args.lr_g = "0.002"
+    cfg = study.load_config(study.StrokesGanConfig, args, "strokes_gan")
+    assert cfg.epoch_scale == 0.5 and cfg.lr_g == 0.002 and cfg.type_list == ("horizontal",)
+    assert cfg.epochs_for("horizontal") == 2500  # half the paper's 5,000 (section III-B)
+    default = study.StrokesGanConfig()
+    assert [default.epochs_for(n) for n in default.type_list] == [800, 800, 1450, 1400, 800, 1800]
+    assert study.StrokesGanConfig(epochs=7).epochs_for("right_falling") == 7
+
+
+def test_same_seed_same_numbers(bench):
+    cfg = study.StrokesGanConfig(types="right_falling", epochs=6, checkpoints=2, n_eval=40, progress=False)
+    a = study.train_type(cfg, bench, "right_falling", _write())
+    b = study.train_type(cfg, bench, "right_falling", _write())
+    assert a["history"] == b["history"]
+    assert [c["fid"] for c in a["checkpoints"]] == [c["fid"] for c in b["checkpoints"]]
+    np.testing.assert_array_equal(a["final_images"], b["final_images"])
+    c = study.train_type(study.StrokesGanConfig(types="right_falling", epochs=6, checkpoints=2, n_eval=40, seed=1,
+                                                progress=False), bench, "right_falling", _write())
+    assert c["history"]["d_loss"] != a["history"]["d_loss"]
+
+
+@pytest.mark.parametrize("name", ["horizontal", "vertical_turn_right_hook"])
+def test_training_writes_strokes_of_the_target_type_and_fid_falls(bench, name):
+    """Reduced Algorithm 1 (250 epochs at a higher learning rate than the study's default)."""
+    cfg = study.StrokesGanConfig(types=name, epochs=250, lr_g=1e-3, checkpoints=2, n_eval=100, progress=False)
+    r = study.train_type(cfg, bench, name, _write())
+    first, last = r["checkpoints"][0], r["checkpoints"][-1]
+    assert first["iteration"] == 0 and last["iteration"] == 250
+    assert first["accuracy"] < 0.35  # untrained: a random zigzag is no stroke type in particular
+    assert last["accuracy"] > 0.7  # chance is 1/6
+    assert last["fid"] < 0.5 * first["fid"]
+    assert r["history"]["d_real"][-1] > 0.5  # D learnt what real strokes look like
+
+
+def test_study_runs_end_to_end_and_writes_its_report(bench, tmp_path, monkeypatch):
+    monkeypatch.setattr(study, "prepare", lambda *a, **k: bench)
+    cfg = study.StrokesGanConfig(types="horizontal,right_falling", epochs=8, checkpoints=2, n_eval=30,
+                                 out=str(tmp_path), progress=False)
+    f = study.run_study(cfg)
+    for name in ("report.md", "summary.csv", "checkpoints.csv", "history.csv", "stages.png", "discriminator.png",
+                 "final_samples.png", "fid.png", "findings.json", "config.json"):
+        assert (tmp_path / name).stat().st_size > 0, name
+    assert [s["stroke_type"] for s in f["summary"]] == ["horizontal", "right_falling"]
+    assert json.loads((tmp_path / "findings.json").read_text())["summary"][0]["epochs"] == 8
+    assert "KanjiVG" in (tmp_path / "report.md").read_text()

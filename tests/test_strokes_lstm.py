@@ -1,0 +1,183 @@
+"""Paper 002's LSTM closed-loop writer: the loop through the camera, the likelihoods, training."""
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from hitl.strokes_lstm import CnnDiscriminator, LstmHyper, StrokeLSTMGAN, gaussian_log_prob
+from sim.strokes import LoopCamera
+from studies import strokes_lstm as study
+from studies.strokes_report import direction_fraction, human_direction, prepare
+
+
+@pytest.fixture(scope="module")
+def bench():
+    torch.set_num_threads(1)
+    return prepare(per_type=400, seed=0, judge_seed=202, judge_epochs=8)
+
+
+def _learner(bench, name="vertical_turn_right_hook", k=5, robot=None, **hp):
+    robot = robot or study.make_robot("fast")
+    return StrokeLSTMGAN(robot, bench.mean_image(name), k, LstmHyper(**hp), seed=0), robot
+
+
+def test_the_loop_closes_through_the_camera(bench):
+    """Each loop's input is the camera's image of what the robot wrote in the loops before it,
+    and it is what the LSTM actually read (its likelihoods are recomputed from these images)."""
+    gan, robot = _learner(bench)
+    r = gan.rollout(8)
+    cam = LoopCamera()
+    assert r.points.shape == (8, 5, 3) and r.inputs.shape == (8, 5, 1, 28, 28)
+    assert not r.inputs[:, 0].any()  # p_0: a blank image
+    for i in range(1, 5):
+        written = robot(r.points[:, :i])  # eq. 9: M_0 .. M_{i-1} written by the robot
+        np.testing.assert_array_equal(r.inputs[:, i], cam(written.tip_paths))
+        np.testing.assert_array_equal(r.frames[:, i - 1], r.inputs[:, i])
+    assert (r.inputs[:, 2].reshape(8, -1).sum(1) > r.inputs[:, 1].reshape(8, -1).sum(1)).all()  # ink grows
+    whole = robot(r.points)
+    np.testing.assert_array_equal(r.images, whole.images)  # D sees W(.) of the whole stroke (eq. 10)
+    # replay the LSTM on the recorded images: the same means, hence the same likelihoods
+    noise = torch.Generator().manual_seed(99)
+    r = gan.rollout(8, gen=noise)
+    z = torch.randn(8, 784, generator=torch.Generator().manual_seed(99))
+    with torch.no_grad():
+        h, c = gan.G.initial_state(gan.mean_image, z)
+        lp = 0
+        for i in range(5):
+            mean, h, c = gan.G.step(torch.as_tensor(r.inputs[:, i]), h, c)
+            lp = lp + gaussian_log_prob(torch.as_tensor(r.points[:, i]), mean, gan.hp.sigma)
+    torch.testing.assert_close(lp, r.log_prob)
+
+
+def test_what_the_robot_writes_changes_what_the_lstm_does_next(bench):
+    """A robot that writes everything 6 units to the right gives the LSTM other inputs, hence
+    other points from the second loop on (same noise); the first point cannot differ."""
+    gan, robot = _learner(bench, k=3)
+
+    def shifted(xi):
+        xi = np.array(xi, np.float32)
+        xi[..., 0] += 6.0
+        return robot(xi)
+
+    a = gan.rollout(6, gen=torch.Generator().manual_seed(3), deterministic=True)
+    gan.write = shifted
+    b = gan.rollout(6, gen=torch.Generator().manual_seed(3), deterministic=True)
+    np.testing.assert_array_equal(a.points[:, 0], b.points[:, 0])
+    assert not np.array_equal(a.inputs[:, 1], b.inputs[:, 1])
+    assert np.abs(a.points[:, 1:] - b.points[:, 1:]).max() > 1e-4
+
+
+def test_h0_comes_from_the_class_mean_image(bench):
+    a, _ = _learner(bench, "horizontal")
+    b, _ = _learner(bench, "vertical_turn_right_hook")
+    ra = a.rollout(4, gen=torch.Generator().manual_seed(1), deterministic=True)
+    rb = b.rollout(4, gen=torch.Generator().manual_seed(1), deterministic=True)
+    assert np.abs(ra.points[:, 0] - rb.points[:, 0]).max() > 1e-4  # same weights, other h_0
+
+
+def test_gaussian_log_prob_is_eq3_with_identity_covariance():
+    x, m = torch.randn(10, 3), torch.randn(10, 3)
+    for sigma in (1.0, 0.5):
+        ref = torch.distributions.Normal(m, sigma).log_prob(x).sum(-1)
+        torch.testing.assert_close(gaussian_log_prob(x, m, sigma), ref)
+
+
+def test_discriminator_has_two_convolutions_to_320_features():
+    d = CnnDiscriminator()
+    x = torch.zeros(2, 1, 28, 28)
+    feat = torch.nn.functional.max_pool2d(d.conv2(torch.nn.functional.max_pool2d(d.conv1(x), 2)), 2)
+    assert feat.flatten(1).shape[1] == 320 and d.fc1.in_features == 320 and d(x).shape == (2,)
+
+
+def test_means_lie_in_the_eq4_box(bench):
+    gan, _ = _learner(bench, k=2)
+    with torch.no_grad():
+        h, c = gan.G.initial_state(gan.mean_image, torch.randn(50, 784) * 10)
+        mean, _, _ = gan.G.step(torch.rand(50, 1, 28, 28), h, c)
+    assert (mean >= 0).all() and (mean[:, :2] <= 28).all() and (mean[:, 2] <= 4).all()  # t = (28, 28, 4)
+
+
+def test_default_loops_are_two_for_simple_and_five_for_complex_strokes():
+    loops = study.parse_loops(study.DEFAULT_LOOPS)
+    assert {n for n, k in loops.items() if k == 2} == {"horizontal", "short_left_falling", "right_falling"}
+    assert {n for n, k in loops.items() if k == 5} == {"horizontal_left_falling", "long_left_falling",
+                                                       "vertical_turn_right_hook"}
+
+
+def test_bad_stroke_type_names_list_the_valid_ones():
+    with pytest.raises(study.ConfigError) as err:
+        study.StrokesLstmConfig(types="horizontal,hook")
+    with pytest.raises(study.ConfigError) as err2:
+        study.parse_loops(study.DEFAULT_LOOPS + ",dot:3")
+    for e in (err, err2):
+        for name in ("horizontal", "short_left_falling", "horizontal_left_falling", "right_falling",
+                     "long_left_falling", "vertical_turn_right_hook"):
+            assert name in str(e.value)
+    with pytest.raises(study.ConfigError, match="lacks"):
+        study.parse_loops("horizontal:2")
+    with pytest.raises(SystemExit):
+        study.main(["--types", "vertical hook"])
+
+
+def test_human_direction_of_real_strokes_and_their_reversals(bench):
+    for name in bench.data.names:
+        s = bench.test.of(name)
+        way = s.centrelines[:, ::7]  # 5 waypoints along each human stroke, in writing order
+        pts = np.concatenate([way, np.full(way.shape[:2] + (1,), 2.0, np.float32)], -1)
+        assert direction_fraction(pts, bench.human_starts[name]) > 0.95, name
+        assert direction_fraction(pts[:, ::-1], bench.human_starts[name]) < 0.05, name
+    ok, valid = human_direction(np.array([[[5, 5, 0], [9, 9, 2]], [[5, 5, 1], [5, 5, 1]]], np.float32),
+                                np.zeros(2))
+    assert not valid.any()  # one pen-down point; two points in the same place: no direction
+
+
+def test_same_seed_same_numbers(bench):
+    cfg = study.StrokesLstmConfig(types="horizontal", epochs=5, checkpoints=2, n_eval=40, progress=False)
+    robot = study.make_robot("fast")
+    a = study.train_type(cfg, bench, "horizontal", robot)
+    b = study.train_type(cfg, bench, "horizontal", robot)
+    assert a["history"] == b["history"]
+    assert [c["fid"] for c in a["checkpoints"]] == [c["fid"] for c in b["checkpoints"]]
+    np.testing.assert_array_equal(a["final"].points, b["final"].points)
+
+
+@pytest.mark.parametrize("name, k", [("horizontal", 2), ("vertical_turn_right_hook", 5)])
+def test_training_writes_strokes_of_the_target_type_and_fid_falls(bench, name, k):
+    """Reduced Algorithm 1 of paper 002 (200 epochs at a higher learning rate than the default)."""
+    cfg = study.StrokesLstmConfig(types=name, epochs=200, lr_g=1e-3, lr_d=2e-4, checkpoints=2, n_eval=100,
+                                  progress=False)
+    assert cfg.loop_map[name] == k
+    r = study.train_type(cfg, bench, name, study.make_robot("fast"))
+    first, last = r["checkpoints"][0], r["checkpoints"][-1]
+    assert first["accuracy"] < 0.35
+    assert last["accuracy"] > 0.7  # chance is 1/6
+    assert last["fid"] < 0.5 * first["fid"]
+
+
+def test_the_3dof_arm_writes_in_the_loop(bench):
+    """``--writer arm``: paper 002's 3-DOF arm (closed-form IK) is the robot in the loop."""
+    robot = study.make_robot("arm", "three_dof")
+    try:
+        gan, _ = _learner(bench, k=2, robot=robot)
+        r = gan.rollout(3)
+        written = robot(r.points[:, :1])
+        assert robot.writers[1].arm == "three_dof"
+        np.testing.assert_array_equal(r.inputs[:, 1], LoopCamera()(written.tip_paths))
+        assert r.tip_paths.shape[1] > 2  # the arm's traced path, sub-sampled between the points
+        assert r.images.shape == (3, 1, 28, 28)
+    finally:
+        robot.close()
+
+
+def test_study_runs_end_to_end_and_writes_its_report(bench, tmp_path, monkeypatch):
+    monkeypatch.setattr(study, "prepare", lambda *a, **k: bench)
+    cfg = study.StrokesLstmConfig(types="short_left_falling,long_left_falling", epochs=6, checkpoints=2, n_eval=30,
+                                  out=str(tmp_path), progress=False)
+    f = study.run_study(cfg)
+    for name in ("report.md", "summary.csv", "checkpoints.csv", "history.csv", "loops.png", "stages.png",
+                 "discriminator.png", "final_samples.png", "fid.png", "findings.json"):
+        assert (tmp_path / name).stat().st_size > 0, name
+    s = json.loads((tmp_path / "findings.json").read_text())["summary"]
+    assert [r["loops_k"] for r in s] == [2, 5]
+    assert all(0.0 <= r["human_direction_final"] <= 1.0 for r in s)
