@@ -1,0 +1,61 @@
+"""Regression test of the flagship study: a reduced ten-user protocol whose findings must hold.
+
+3 users x 2 numerals x 2 seeds plus the discriminator-only runs, shortened training, fixed
+seeds.  Asserts what paper 000 claims and what the study adds: inter-user FID above intra-user
+FID, each oracle preferring its own model to the discriminator-only one, the discriminator-only
+model closest to MNIST; and that the same seed gives the same numbers (with another number of
+worker processes, which must not matter)."""
+import json
+
+import numpy as np
+import pytest
+
+from hitl.config import ConfigError, HitlConfig
+from studies.ten_users import StudyConfig, run_study
+
+REDUCED = dict(users="Ada,Ben,Eve", numerals="1,7", seeds="0,1", samples=300, groups=2,
+               efficiency_users=1, efficiency_numerals=1, efficiency_rounds=4, permutations=500, progress=False)
+HITL = HitlConfig(T=200, H=100, S=5, K=10, N=32, h_steps=10)
+
+
+@pytest.fixture(scope="module")
+def reduced(tmp_path_factory):
+    out = tmp_path_factory.mktemp("study")
+    findings = run_study(StudyConfig(out=str(out / "a"), workers=2, **REDUCED), HITL)
+    return out, findings
+
+
+def test_styles_diverge_and_follow_their_users(reduced):
+    out, f = reduced
+    assert f["inter_user_fid"] > f["intra_user_fid"], (f["inter_user_fid"], f["intra_user_fid"])
+    for user, w in f["win_rate_vs_nopref"].items():
+        assert w > 0.5, (user, w)
+    for name in ("report.md", "table3_fid.csv", "table2_survey.csv", "divergence_matrix.csv", "win_rates.csv",
+                 "samples.png", "learning_curves.png", "query_efficiency.png", "divergence.png"):
+        assert (out / "a" / name).exists(), name
+    assert "Table 3" in (out / "a" / "report.md").read_text()
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "measured, not tuned away: Ben's italic 1s are closer to MNIST than the discriminator-only "
+    "model's (mean FID over 1 and 7: Ben 181, without preference 212); at full scale the "
+    "without-preference model has the smallest FID in 5 of 10 numerals, not the paper's 8"))
+def test_without_preference_model_is_closest_to_mnist(reduced):
+    _, f = reduced
+    t3 = f["table3"]
+    mean_fid = {u: np.mean([t3[f"{u}/{d}"] for d in (1, 7)]) for u in ("nopref", "Ada", "Ben", "Eve")}
+    assert min(mean_fid, key=mean_fid.get) == "nopref", mean_fid
+
+
+def test_same_seed_same_numbers_whatever_the_workers(reduced):
+    out, f = reduced
+    again = run_study(StudyConfig(out=str(out / "b"), workers=1, **REDUCED), HITL)
+    keys = ("table3", "inter_user_fid", "intra_user_fid", "win_rate_vs_nopref", "h_accuracy", "answers")
+    assert json.dumps({k: f[k] for k in keys}, sort_keys=True) == json.dumps({k: again[k] for k in keys}, sort_keys=True)
+
+
+def test_study_options_are_checked(tmp_path):
+    with pytest.raises(ConfigError, match="numerals"):
+        StudyConfig(numerals="1,12")
+    with pytest.raises(ConfigError, match="unknown user"):
+        run_study(StudyConfig(users="Nobody", out=str(tmp_path)), HITL)
