@@ -123,16 +123,23 @@ def load_digits(images_path: str | os.PathLike | None = None,
     return load_idx(images_path, labels_path)
 
 
-def stratified_split(data: DigitData, test_fraction: float = 0.2, seed: int = 0) -> tuple[DigitData, DigitData]:
-    """Reproducible split keeping the numeral proportions: (train, test)."""
+def stratified_indices(labels, test_fraction: float = 0.2, seed: int = 0, classes=None) -> tuple[np.ndarray, np.ndarray]:
+    """Reproducible stratified split of indices, keeping the class proportions: (train, test)."""
     if not 0.0 < test_fraction < 1.0:
         raise ValueError(f"test_fraction must lie in (0, 1); got {test_fraction}")
+    labels = np.asarray(labels)
     rng = np.random.default_rng(seed)
     train_idx, test_idx = [], []
-    for c in np.unique(data.labels):
-        idx = np.flatnonzero(data.labels == c)
+    for c in (np.unique(labels) if classes is None else classes):
+        idx = np.flatnonzero(labels == c)
         rng.shuffle(idx)
         k = int(round(len(idx) * test_fraction))
         test_idx.append(idx[:k])
         train_idx.append(idx[k:])
-    return data.subset(np.sort(np.concatenate(train_idx))), data.subset(np.sort(np.concatenate(test_idx)))
+    return np.sort(np.concatenate(train_idx)), np.sort(np.concatenate(test_idx))
+
+
+def stratified_split(data: DigitData, test_fraction: float = 0.2, seed: int = 0) -> tuple[DigitData, DigitData]:
+    """Reproducible split keeping the numeral proportions: (train, test)."""
+    train, test = stratified_indices(data.labels, test_fraction, seed)
+    return data.subset(train), data.subset(test)

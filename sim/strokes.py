@@ -43,6 +43,7 @@ import numpy as np
 from sim.brush import BrushModel
 from sim.camera import Camera
 from sim.classifier import cache_dir
+from sim.datasets import stratified_indices
 from sim.writers import FastWriter
 
 KVG_FRAME = 109.0  # KanjiVG's viewBox is 0 0 109 109
@@ -418,17 +419,8 @@ class StrokeSet:
 
     def split(self, test_fraction: float = 0.25, seed: int = 0) -> tuple["StrokeSet", "StrokeSet"]:
         """Reproducible stratified split: (train, test)."""
-        if not 0.0 < test_fraction < 1.0:
-            raise ValueError(f"test_fraction must lie in (0, 1); got {test_fraction}")
-        rng = np.random.default_rng(seed)
-        tr, te = [], []
-        for c in range(len(self.names)):
-            idx = np.flatnonzero(self.labels == c)
-            rng.shuffle(idx)
-            k = int(round(len(idx) * test_fraction))
-            te.append(idx[:k])
-            tr.append(idx[k:])
-        return self.subset(np.sort(np.concatenate(tr))), self.subset(np.sort(np.concatenate(te)))
+        train, test = stratified_indices(self.labels, test_fraction, seed, classes=range(len(self.names)))
+        return self.subset(train), self.subset(test)
 
 
 def available(name: str) -> int:
