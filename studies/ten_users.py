@@ -56,6 +56,8 @@ class StudyConfig:
     permutations: int = 10000
     human: str = ""  # comma-separated users answered by a person at the terminal (in-process)
     ray: str = ""  # "local" or a Ray address: fan the training groups out as Ray tasks
+    arm_workers: int = 0  # with --writer arm and --ray: arm workers feeding each group through
+    #                       TorchRL's RayCollector (the learner stays in this process)
     seed: int = 0  # seed of evaluation sampling and the permutation test
     progress: bool = True
 
@@ -64,6 +66,10 @@ class StudyConfig:
             raise ConfigError(f"workers and groups must be >= 1; got {self.workers}, {self.groups}")
         if not 0 < self.scale <= 1.0:
             raise ConfigError(f"scale must lie in (0, 1]; got {self.scale}")
+        if self.arm_workers < 0:
+            raise ConfigError(f"arm_workers must be >= 0; got {self.arm_workers}")
+        if self.arm_workers and (self.writer != "arm" or not self.ray):
+            raise ConfigError("arm_workers needs --writer arm and --ray (local or a cluster address)")
         if self.samples < 16:
             raise ConfigError(f"samples must be >= 16; got {self.samples}")
         self.numeral_list()
@@ -137,8 +143,15 @@ def train_group(job: dict) -> str:
         mine = [s.run for s in specs if s.preference and s.user == name]  # progress: answer 37 of 290
         sources[name] = TerminalSource(name, total=cfg.queries_per_run * len(mine), runs=mine)
     log = ComparisonLog(job["log"])
-    algo = Algorithm2(specs, {u: sources[u] for u in {s.user for s in specs if s.preference}}, cfg,
-                      log=log, out_dir=gdir, progress=job["position"] if job["progress"] else False)
+    users = {u: sources[u] for u in {s.user for s in specs if s.preference}}
+    bar = job["position"] if job["progress"] else False
+    if job.get("arm_workers"):  # arm workers anywhere in the Ray cluster feed this learner
+        from hitl.distributed import RayArmAlgorithm2
+
+        algo = RayArmAlgorithm2(specs, users, cfg, log=log, out_dir=gdir, progress=bar, address=job["ray"],
+                                num_workers=job["arm_workers"])
+    else:
+        algo = Algorithm2(specs, users, cfg, log=log, out_dir=gdir, progress=bar)
     algo.train()
     images, _ = algo.sample(job["samples"], seed=job["seed"])
     held, _ = algo.sample(400, seed=job["seed"] + 7919)  # held-out writing for H's accuracy
@@ -174,8 +187,11 @@ def run_training(study: StudyConfig, cfg: HitlConfig, runs: list[RunSpec], out: 
     human = [h for h in study.human.split(",") if h]
     jobs = [dict(dir=str(out / "work" / f"group{k}"), specs=[asdict(s) for s in g], hitl=asdict(cfg),
                  panel=study.panel, log=str(out / "comparisons.sqlite"), samples=study.samples,
-                 seed=study.seed, progress=study.progress, position=k % study.workers, human=human)
+                 seed=study.seed, progress=study.progress, position=k % study.workers, human=human,
+                 arm_workers=study.arm_workers, ray=study.ray)
             for k, g in enumerate(groups)]
+    if study.arm_workers:  # the learners run here, one group after another; the arms run on Ray
+        return [Path(train_group(j)) for j in jobs]
     if human:  # a person answers at this terminal: everything runs in this process, in order
         return [Path(train_group(j)) for j in jobs]
     if study.ray:

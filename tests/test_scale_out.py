@@ -144,3 +144,16 @@ def test_merge_copies_rows_once_and_refuses_conflicts(tmp_path):
     assert a.lookup("w/3", 1, 0) is None and a.count() == 3  # all or nothing
     for log in (a, b, c):
         log.close()
+
+
+def test_arm_workers_feed_the_study_through_torchrl_ray_collector(cluster, tmp_path):
+    """--writer arm --ray local --arm_workers 2: the learner stays here, two Ray arm workers write."""
+    cfg = HitlConfig(T=6, H=2, S=2, K=2, N=8, d_batch=4, h_steps=1)
+    f = run_study(StudyConfig(out=str(tmp_path / "arm"), users="Ada", numerals="1", seeds="0,1", samples=16,
+                              groups=1, writer="arm", ray="local", arm_workers=2, efficiency_users=0,
+                              permutations=10, progress=False), cfg)
+    assert f["answers"] == {"Ada/1/s0": cfg.queries_per_run, "Ada/1/s1": cfg.queries_per_run}
+    assert np.isfinite(f["table3"]["Ada/1"]) and np.isfinite(f["table3"]["nopref/1"])
+    assert (tmp_path / "arm" / "report.md").exists()
+    with pytest.raises(Exception, match="arm_workers needs --writer arm and --ray"):
+        StudyConfig(arm_workers=2)
