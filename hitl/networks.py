@@ -49,8 +49,9 @@ class RunLinear(nn.Module):
 
 
 class RunConv2d(nn.Module):
-    """Per-run 2-D convolution as one grouped convolution.  Works in the grouped layout
-    ``[B, R * C, H, W]`` (run-major channels), which ``ConvCritic`` keeps between layers."""
+    """Per-run 2-D convolution weights, run-major: run r's kernels are rows
+    ``[r * c_out, (r + 1) * c_out)``.  ``ConvCritic`` applies them as grouped convolutions
+    over chunks of runs."""
 
     def __init__(self, seeds, c_in, c_out, k, stride=1, padding=0):
         super().__init__()
@@ -62,9 +63,6 @@ class RunConv2d(nn.Module):
             bs.append(_seeded_init((c_out,), fan_in, gen))
         self.weight = nn.Parameter(torch.cat(ws))
         self.bias = nn.Parameter(torch.cat(bs))
-
-    def forward(self, x):  # x: [B, R * c_in, H, W]
-        return F.conv2d(x, self.weight, self.bias, stride=self.stride, padding=self.padding, groups=self.R)
 
 
 def stream_seed(*parts) -> int:

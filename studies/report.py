@@ -40,6 +40,16 @@ def write_csv(path: Path, headers: Sequence[str], rows: Sequence[Sequence]) -> P
     return path
 
 
+def save_figure(fig, path: Path) -> Path:
+    """Write a matplotlib figure as PNG (folders made as needed) and free it."""
+    import matplotlib.pyplot as plt
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
 def grid(images: np.ndarray, pad: int = 1) -> np.ndarray:
     """``[rows, cols, 28, 28]`` in [0, 1] -> one uint8 mosaic."""
     r, c, h, w = images.shape
@@ -71,10 +81,7 @@ def save_grid_figure(path: Path, panels: dict[str, np.ndarray], title: str, ncol
         ax.set_title(name, fontsize=9)
     fig.suptitle(title, fontsize=11)
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def save_curves(path: Path, curves: dict[str, tuple[Sequence[float], Sequence[float]]], title: str,
@@ -93,10 +100,7 @@ def save_curves(path: Path, curves: dict[str, tuple[Sequence[float], Sequence[fl
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def save_heatmap(path: Path, matrix: np.ndarray, labels: Sequence[str], title: str) -> Path:
@@ -115,7 +119,4 @@ def save_heatmap(path: Path, matrix: np.ndarray, labels: Sequence[str], title: s
     fig.colorbar(im, ax=ax)
     ax.set_title(title, fontsize=10)
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)

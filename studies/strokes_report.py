@@ -27,7 +27,7 @@ from sim.classifier import GlyphClassifier, cached_classifier
 from sim.strokes import STROKE_NAMES, StrokeSet, load_strokes, normalise_centreline, resolve_types
 from sim.trajectory import clip_to_bounds
 from studies.metrics import FeatureExtractor, fid, kid
-from studies.report import grid, markdown_table, write_csv
+from studies.report import grid, markdown_table, save_figure, write_csv
 
 KVG_CREDIT = ("Real strokes: KanjiVG (https://kanjivg.tagaini.net), (c) Ulrich Apel, "
               "CC BY-SA 3.0, from the `kanjivg` package.")
@@ -182,10 +182,7 @@ def save_panels(path: Path, panels: dict[str, np.ndarray], title: str, ncols: in
                 ax.text(-2, 1 + r * 29 + 14, lab, ha="right", va="center", fontsize=7)
     fig.suptitle(title, fontsize=11)
     fig.tight_layout(rect=(0, 0, 1, 0.97))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def pad_columns(imgs: np.ndarray, cols: int, fill: float = 0.16) -> np.ndarray:
@@ -225,10 +222,7 @@ def save_discriminator_curves(path: Path, history: dict[str, dict[str, list]], t
     a.legend(fontsize=7)
     fig.suptitle(title, fontsize=11)
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def save_fid_curves(path: Path, checkpoints: dict[str, list[dict]], floors: dict[str, float], title: str) -> Path:
@@ -245,10 +239,7 @@ def save_fid_curves(path: Path, checkpoints: dict[str, list[dict]], floors: dict
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=7)
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def stage_points(epochs: int, checkpoints: int) -> list[int]:
