@@ -11,8 +11,16 @@ default to a better variant and keep the faithful one selectable (``HitlConfig.p
   we z-score each reward within the run's batch first, so alpha really sets their weights.
 * ``baseline="mean"``: eq. 11 has no baseline; the batch-mean baseline cuts the variance of
   the policy gradient (REINFORCE with a baseline) at no cost in bias to speak of.
+* ``diversity=0.5``: every run of the paper's G mode-collapses (G ignores z; Sigma = I is about
+  one pixel of jitter), so two seeds of one user land on different glyphs and the D-only model
+  never finds the hard numerals.  We add ``beta`` times a particle (k-nearest-neighbour)
+  estimate of the entropy of the run's writing to the reward (``hitl.losses.knn_entropy_reward``,
+  standardised like the others), i.e. eq. 11 maximises ``E[r] + beta H(p_G)``.
 * ``h_steps=10, h_replay=True``: Algorithm 1 takes one Adam step on the K new pairs each time
   (29 steps in a whole run); we take 10 steps on minibatches of 32 of every answer so far.
+* ``selection="active", ensemble=3``: Algorithm 1 line 5 picks the K pairs at random; we pick
+  the pairs the three bootstrapped preference networks disagree on most, and reward G with
+  their mean (an ensemble is harder for G to exploit than one network).
 """
 from __future__ import annotations
 
@@ -54,8 +62,10 @@ class HitlConfig:
     h_steps: int = 10  # Adam steps on H per selection round (paper: 1)
     h_batch: int = 32  # minibatch of answered pairs per H step
     h_replay: bool = True  # train H on every answer so far (paper: only the K new ones)
-    selection: str = "random"  # "random" (Algorithm 1, line 5) or "active" (ensemble disagreement)
-    ensemble: int = 1  # preference networks per run (>= 2 for active selection)
+    diversity: float = 0.5  # beta: weight of the kNN entropy reward added to eq. 12 (paper: 0)
+    diversity_k: int = 3  # its k-th nearest neighbour within the run's batch
+    selection: str = "active"  # "random" (Algorithm 1, line 5) or "active" (ensemble disagreement)
+    ensemble: int = 3  # preference networks per run (>= 2 for active selection); r^HP is their mean
     writer: str = "fast"  # "fast" or "arm"
     checkpoint_every: int = 50
     seed: int = 0
@@ -79,6 +89,10 @@ class HitlConfig:
             raise ConfigError(f"K={self.K} pairs without replacement need N >= 2K; got N={self.N}")
         if not 0 <= self.d_batch <= self.N:
             raise ConfigError(f"d_batch={self.d_batch} must lie in [0, N={self.N}] (0: N / d_steps)")
+        if self.diversity < 0:
+            raise ConfigError(f"diversity must be >= 0; got {self.diversity}")
+        if not 1 <= self.diversity_k < self.N:
+            raise ConfigError(f"diversity_k must satisfy 1 <= diversity_k < N={self.N}; got {self.diversity_k}")
         if self.Sigma <= 0:
             raise ConfigError(f"Sigma must be positive; got {self.Sigma}")
         if self.selection == "active" and self.ensemble < 2:
@@ -87,7 +101,8 @@ class HitlConfig:
     @classmethod
     def paper(cls, **overrides) -> "HitlConfig":
         """The faithful variant of paper 000 (eq. 11-13, Algorithm 1 as printed)."""
-        base = dict(alpha="paper", reward_scale="paper", baseline="none", h_steps=1, h_replay=False)
+        base = dict(alpha="paper", reward_scale="paper", baseline="none", h_steps=1, h_replay=False, diversity=0.0,
+                    selection="random", ensemble=1)
         return cls(**{**base, **overrides})
 
     @property

@@ -112,6 +112,18 @@ def _traj_array(b):
     return None if b is None else np.frombuffer(b, np.float32).reshape(-1, 3).copy()
 
 
+def _retry_locked(op, seconds: float = 30.0):
+    """Run ``op``; while SQLite says the database is locked, wait a little and try again."""
+    deadline = time.monotonic() + seconds
+    while True:
+        try:
+            return op()
+        except sqlite3.OperationalError as exc:
+            if "locked" not in str(exc) or time.monotonic() > deadline:
+                raise
+            time.sleep(0.02)
+
+
 class ComparisonLog:
     """SQLite comparison log.  ``ComparisonLog(path)`` creates or opens one; a file that is not
     a comparison log of this schema raises :class:`LogError` and is left untouched."""
@@ -126,14 +138,23 @@ class ComparisonLog:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         try:
             self.db = sqlite3.connect(self.path, timeout=30, isolation_level=None)
-            self.db.execute("PRAGMA journal_mode=WAL")
+            # Several processes may open a new log at once (the study's workers): the first to
+            # take the write lock creates the schema, the others wait and then find it there.
+            # Switching a new file to WAL can report "locked" without waiting: retry it.
+            _retry_locked(lambda: self.db.execute("PRAGMA journal_mode=WAL"))
             self.db.execute("PRAGMA synchronous=FULL")
-            if exists:
-                self._check_meta()
-            else:
-                self.db.executescript(_SCHEMA)
-                self.db.execute("INSERT OR REPLACE INTO meta VALUES ('application', ?)", (APPLICATION,))
-                self.db.execute("INSERT OR REPLACE INTO meta VALUES ('schema_version', ?)", (str(SCHEMA_VERSION),))
+            _retry_locked(lambda: self.db.execute("BEGIN IMMEDIATE"))
+            try:
+                if not self.db.execute("SELECT count(*) FROM sqlite_master").fetchone()[0]:  # a new, empty file
+                    for statement in filter(str.strip, _SCHEMA.split(";")):
+                        self.db.execute(statement)
+                    self.db.execute("INSERT INTO meta VALUES ('application', ?)", (APPLICATION,))
+                    self.db.execute("INSERT INTO meta VALUES ('schema_version', ?)", (str(SCHEMA_VERSION),))
+                self.db.execute("COMMIT")
+            except BaseException:
+                self.db.execute("ROLLBACK")
+                raise
+            self._check_meta()
         except sqlite3.DatabaseError as exc:
             raise LogError(f"{self.path}: not a usable comparison log ({exc})") from None
 

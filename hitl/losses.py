@@ -10,6 +10,8 @@ runs, so runs stay independent.
 * :class:`DiscriminatorLoss` — eq. 7 with label smoothing (real labels ~ U[0.7, 1.2], fake
   ~ U[0.0, 0.3], section III-C).
 * :func:`alpha_schedule` — eq. 13, ``alpha = i / T``; :func:`combined_reward` — eq. 12.
+* :func:`knn_entropy_reward` — ours, not in the paper: a particle estimate of the entropy of
+  the written images, added to eq. 12's reward against mode collapse.
 * :class:`GeneratorLoss` — eq. 11, ``-sum_n log p(xi_n | G(z_n)) r_n`` (REINFORCE), with an
   optional baseline.
 """
@@ -48,6 +50,30 @@ def alpha_schedule(i: int, T: int, start: int = 0) -> float:
 def combined_reward(r_hp: torch.Tensor, r_d: torch.Tensor, alpha: float) -> torch.Tensor:
     """Eq. 12: ``r = alpha r^HP + (1 - alpha) r^D``."""
     return alpha * r_hp + (1.0 - alpha) * r_d
+
+
+def knn_entropy_reward(images: torch.Tensor, k: int = 3, pool: int = 2, eps: float = 1e-3) -> torch.Tensor:
+    """Per-sample entropy reward ``r^ent_n = log(eps + ||phi(x_n) - phi(x_n^(k))||)`` (ours).
+
+    ``x_n^(k)`` is the k-th nearest neighbour of ``x_n`` among its run's batch, ``phi`` a
+    ``pool x pool`` average pooling (distances between blurred glyphs, not single pixels).  The
+    batch mean is, up to constants and the factor of the dimension, the Kozachenko-Leonenko
+    estimate of the entropy of the writing (the particle-based entropy that APT, Liu & Abbeel
+    2021, uses as an intrinsic reward).  Adding ``beta r^ent`` to eq. 12's reward makes eq. 11
+    maximise ``E[r] + beta H(p_G)``: a generator that ignores its noise ``z`` (mode collapse)
+    is worth less than one that writes many different glyphs.
+
+    ``images``: ``[R, N, 1, 28, 28]`` -> ``[R, N]``; runs never see each other's writing.
+    """
+    if images.dim() != 5:
+        raise ValueError(f"images must be [R, N, 1, H, W]; got shape {tuple(images.shape)}")
+    r, n = images.shape[:2]
+    if not 1 <= k < n:
+        raise ValueError(f"k must satisfy 1 <= k < N (the batch has N={n} images per run); got k={k}")
+    x = F.avg_pool2d(images.reshape(r * n, *images.shape[2:]), pool).reshape(r, n, -1)
+    dist = torch.cdist(x, x, compute_mode="donot_use_mm_for_euclid_dist")  # [R, N, N]; the diagonal (0) is each image's own distance
+    kth = dist.topk(k + 1, dim=-1, largest=False).values[..., k]
+    return torch.log(eps + kth)
 
 
 class PreferenceLoss(LossModule):

@@ -9,7 +9,8 @@ plus the discriminator-only runs — with stacked networks (``hitl.networks``). 
           images (D is trained more often than G, section III-C, at the cost of one full step)
     6-9   if i > H and i mod S == 0: K pairs per preference run are shown to the run's user
           (Algorithm 1, lines 4-15), answers are committed to the log, H takes Adam steps (eq. 2)
-    10-11 r_n = alpha H(x_n) + (1 - alpha) D(x_n), alpha from eq. 13 (eq. 12)
+    10-11 r_n = alpha H(x_n) + (1 - alpha) D(x_n), alpha from eq. 13 (eq. 12), plus (ours)
+          beta r^ent_n, the entropy reward of the run's writing (``knn_entropy_reward``)
     12    one Adam step on G, eq. 11
 
 Every random draw is keyed by (seed, iteration, stream), so a run resumed from a checkpoint
@@ -35,7 +36,7 @@ from torchrl.modules import IndependentNormal, ProbabilisticActor
 from hitl.config import HitlConfig
 from hitl.feedback import FeedbackSource, Query, answer_all
 from hitl.log import ComparisonLog, LoggedSource, quantize
-from hitl.losses import DiscriminatorLoss, GeneratorLoss, alpha_schedule, combined_reward
+from hitl.losses import DiscriminatorLoss, GeneratorLoss, alpha_schedule, combined_reward, knn_entropy_reward
 from hitl.networks import ConvCritic, Generator, stream_seed
 from hitl.preference import PreferenceLearner
 from hitl.selection import active_pairs, random_pairs
@@ -75,6 +76,11 @@ def make_policy(generator: Generator, runs: int, sigma: float, action_spec=None)
                               distribution_class=IndependentNormal,
                               distribution_kwargs={"event_dim": 2, "tanh_loc": False},
                               return_log_prob=True, safe=False)
+
+
+def _standardize(r: torch.Tensor) -> torch.Tensor:
+    """z-score each run's rewards within its batch (``[R, N]``); a constant row becomes 0."""
+    return (r - r.mean(1, keepdim=True)) / (r.std(1, keepdim=True) + 1e-6)
 
 
 def _adam(params, lr):
@@ -182,12 +188,13 @@ class Algorithm2:
             r_hp = torch.zeros_like(r_d)
             if self.pref is not None:
                 r_hp[self.pref_idx] = self.pref.scores(images[self.pref_idx])
+            # ours: r^ent, the entropy of the run's writing (0 with diversity = 0: the paper)
+            r_ent = knn_entropy_reward(images, cfg.diversity_k) if cfg.diversity > 0 else torch.zeros_like(r_d)
             if cfg.reward_scale == "standardized":
-                z = lambda r: (r - r.mean(1, keepdim=True)) / (r.std(1, keepdim=True) + 1e-6)  # noqa: E731
-                r_d, r_hp = z(r_d), z(r_hp)
+                r_d, r_hp, r_ent = _standardize(r_d), _standardize(r_hp), _standardize(r_ent)
             alpha = alpha_schedule(i, cfg.T, start=cfg.H if cfg.alpha == "delayed" else 0)
             pref = torch.tensor([s.preference for s in self.specs])[:, None]
-            reward = torch.where(pref, combined_reward(r_hp, r_d, alpha), r_d)
+            reward = torch.where(pref, combined_reward(r_hp, r_d, alpha), r_d) + cfg.diversity * r_ent
         # line 12: the generator, eq. 11
         out_g = self.loss_G(TensorDict(z=batch["z"], action=batch["action"], reward=reward))
         self.opt_G.zero_grad()

@@ -9,6 +9,7 @@ from tensordict import TensorDict
 from hitl.config import ConfigError, HitlConfig, from_mapping
 from hitl.feedback import Answer
 from hitl.losses import (DiscriminatorLoss, GeneratorLoss, PreferenceLoss, alpha_schedule, bradley_terry_prob,
+                         knn_entropy_reward,
                          combined_reward, preference_loss)
 from hitl.networks import ConvCritic, Generator
 from hitl.selection import active_pairs, random_pairs
@@ -75,6 +76,40 @@ def test_discriminator_loss_uses_smoothed_labels_in_range():
     assert 0.7 <= target[:, :8].min() and target[:, :8].max() <= 1.2 and target[:, 8:].max() <= 0.3
 
 
+def _block_images(values):
+    """Images whose 2x2-pooled vectors differ in one coordinate only: the top-left block = v."""
+    x = torch.zeros(len(values), 1, 28, 28)
+    for n, v in enumerate(values):
+        x[n, 0, :2, :2] = v
+    return x
+
+
+def test_knn_entropy_reward_by_hand():
+    # pooled vectors (0), (1), (3), (7) on a line: nearest neighbours at 1, 1, 2, 4
+    x = _block_images([0.0, 1.0, 3.0, 7.0])[None]
+    r1 = knn_entropy_reward(x, k=1, eps=0.0)
+    assert torch.allclose(r1, torch.log(torch.tensor([[1.0, 1.0, 2.0, 4.0]])), atol=1e-6)
+    # second neighbours: 0 -> 3, 1 -> 2, 3 -> 3 (to 0), 7 -> 6 (to 1)
+    r2 = knn_entropy_reward(x, k=2, eps=1e-3)
+    assert torch.allclose(r2, torch.log(1e-3 + torch.tensor([[3.0, 2.0, 3.0, 6.0]])), atol=1e-6)
+    # duplicates: an image's own zero distance is skipped, its twin's is not
+    twin = knn_entropy_reward(_block_images([2.0, 2.0, 5.0])[None], k=1, eps=1e-3)
+    assert torch.allclose(twin, torch.log(torch.tensor([[1e-3, 1e-3, 3.001]])), atol=1e-6)
+
+
+def test_knn_entropy_reward_keeps_runs_apart_and_checks_k():
+    a, b = _block_images([0.0, 1.0, 3.0, 7.0]), _block_images([0.0, 10.0, 30.0, 70.0])
+    both = knn_entropy_reward(torch.stack([a, b]), k=1)
+    assert torch.equal(both[0], knn_entropy_reward(a[None], k=1)[0])
+    assert torch.equal(both[1], knn_entropy_reward(b[None], k=1)[0])
+    # a collapsed batch (all alike) scores below a spread one, sample for sample
+    assert (knn_entropy_reward(_block_images([1.0] * 4)[None]) < knn_entropy_reward(a[None])).all()
+    with pytest.raises(ValueError, match="k must satisfy"):
+        knn_entropy_reward(a[None], k=4)
+    with pytest.raises(ValueError, match="images must be"):
+        knn_entropy_reward(a, k=1)
+
+
 def test_generator_loss_is_reinforce_with_gaussian_log_prob():
     G = Generator([3])
     z = torch.randn(1, 5, 10)
@@ -129,4 +164,9 @@ def test_config_names_bad_fields_and_values():
     with pytest.raises(ConfigError, match="N >= 2K"):
         HitlConfig(N=8, K=10)
     assert HitlConfig().queries_per_run == 290  # rounds at i = 510, 520, ..., 790: 29 x K=10
-    assert HitlConfig.paper().alpha == "paper" and HitlConfig.paper().h_steps == 1
+    with pytest.raises(ConfigError, match="diversity must be >= 0"):
+        HitlConfig(diversity=-0.1)
+    with pytest.raises(ConfigError, match="diversity_k"):
+        HitlConfig(N=16, K=4, diversity_k=16)
+    paper = HitlConfig.paper()
+    assert paper.alpha == "paper" and paper.h_steps == 1 and paper.diversity == 0.0

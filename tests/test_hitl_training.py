@@ -47,6 +47,22 @@ def test_discriminator_alone_teaches_a_recognisable_numeral(mnist):
     assert recognised > 0.5, recognised  # chance is 0.1
 
 
+def test_entropy_reward_makes_the_writing_depend_on_the_noise(mnist):
+    """With beta = 0 (the paper) G drifts towards ignoring z; the kNN entropy reward keeps the
+    mean trajectories G(z) of different z apart (measured: 1.41-1.54x wider over seeds 0-2)."""
+    def spread(beta):
+        specs = [RunSpec(f"nopref/{n}", n, preference=False) for n in (0, 3, 8)]
+        algo = Algorithm2(specs, cfg=HitlConfig(T=200, H=199, diversity=beta), data=mnist)
+        algo.train()
+        _, xi = algo.sample(128, seed=1, mean=True)  # the mean G(z): only what depends on z
+        xi = xi.flatten(2)
+        return torch.cdist(xi, xi).mean((1, 2)).numpy()
+
+    collapsed, diverse = spread(0.0), spread(0.5)
+    assert (diverse > collapsed).all(), (collapsed, diverse)
+    assert diverse.mean() > 1.25 * collapsed.mean(), (collapsed, diverse)
+
+
 def test_same_seed_same_numbers_and_checkpoints_resume(tmp_path):
     cfg = HitlConfig(T=20, H=3, S=2, K=4, N=16, checkpoint_every=5, seed=2)
     specs = [RunSpec("ink/1", 1, user="ink", seed=2), RunSpec("nopref/1", 1, preference=False, seed=2)]
@@ -147,3 +163,29 @@ def test_corrupt_or_foreign_logs_give_clear_errors(tmp_path):
 
         ReplaySource(ComparisonLog(tmp_path / "empty.sqlite")).answer(
             Query(np.zeros((1, 28, 28)), np.zeros((1, 28, 28)), "x", 1, 3, "r", 0))
+
+
+def _open_log_and_count(path):
+    log = ComparisonLog(path)
+    n = log.count("none")
+    log.close()
+    return n
+
+
+def test_processes_opening_a_new_log_at_once_all_get_it(tmp_path):
+    """The study's worker processes open the same new log together (a race once measured: one
+    of two workers saw the file before its schema and called it foreign)."""
+    from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing import get_context
+
+    paths = [tmp_path / f"log{t}.sqlite" for t in range(12)]
+    with ProcessPoolExecutor(4, mp_context=get_context("fork")) as pool:
+        for path in paths:
+            assert list(pool.map(_open_log_and_count, [path] * 8)) == [0] * 8
+    with pytest.raises(LogError, match="not a comparison log"):  # a foreign database still is refused
+        other = tmp_path / "other.sqlite"
+        con = sqlite3.connect(other)
+        con.execute("CREATE TABLE songs (title TEXT)")
+        con.commit()
+        con.close()
+        ComparisonLog(other)

@@ -36,10 +36,6 @@ def test_styles_diverge_and_follow_their_users(reduced):
     assert "Table 3" in (out / "a" / "report.md").read_text()
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "measured, not tuned away: Ben's italic 1s are closer to MNIST than the discriminator-only "
-    "model's (mean FID over 1 and 7: Ben 181, without preference 212); at full scale the "
-    "without-preference model has the smallest FID in 5 of 10 numerals, not the paper's 8"))
 def test_without_preference_model_is_closest_to_mnist(reduced):
     _, f = reduced
     t3 = f["table3"]
