@@ -49,7 +49,7 @@ def test_discriminator_alone_teaches_a_recognisable_numeral(mnist):
 
 def test_entropy_reward_makes_the_writing_depend_on_the_noise(mnist):
     """With beta = 0 (the paper) G drifts towards ignoring z; the kNN entropy reward keeps the
-    mean trajectories G(z) of different z apart (measured: 1.41-1.54x wider over seeds 0-2)."""
+    mean trajectories G(z) of different z apart (measured: 1.39-1.68x wider per numeral, 1.51x on average)."""
     def spread(beta):
         specs = [RunSpec(f"nopref/{n}", n, preference=False) for n in (0, 3, 8)]
         algo = Algorithm2(specs, cfg=HitlConfig(T=200, H=199, diversity=beta), data=mnist)
@@ -182,10 +182,4 @@ def test_processes_opening_a_new_log_at_once_all_get_it(tmp_path):
     with ProcessPoolExecutor(4, mp_context=get_context("fork")) as pool:
         for path in paths:
             assert list(pool.map(_open_log_and_count, [path] * 8)) == [0] * 8
-    with pytest.raises(LogError, match="not a comparison log"):  # a foreign database still is refused
-        other = tmp_path / "other.sqlite"
-        con = sqlite3.connect(other)
-        con.execute("CREATE TABLE songs (title TEXT)")
-        con.commit()
-        con.close()
-        ComparisonLog(other)
+    # (a foreign database is still refused untouched: test_corrupt_or_foreign_logs_give_clear_errors)
