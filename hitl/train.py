@@ -94,8 +94,12 @@ class Algorithm2:
     def __init__(self, specs: Sequence[RunSpec], sources: Mapping[str, FeedbackSource] | None = None,
                  cfg: HitlConfig | None = None, data: DigitData | None = None,
                  log: ComparisonLog | None = None, out_dir: str | Path | None = None,
-                 progress: bool | int = False, writer_kwargs: dict | None = None):
+                 progress: bool | int = False, writer_kwargs: dict | None = None, reward_model=None):
         self.cfg = cfg = cfg or HitlConfig()
+        # r^HP of eq. 12 comes from H unless a reward model replaces it: a callable from the
+        # preference runs' images [P, n, 1, 28, 28] to rewards [P, n] (e.g. an upper-bound
+        # ablation with the users' true utilities; H still learns from the answers)
+        self.reward_model = reward_model
         self.specs = list(specs)
         if not self.specs:
             raise ValueError("no runs to train")
@@ -183,18 +187,7 @@ class Algorithm2:
             metrics.update(self._preference_round(i, batch))
 
         # lines 10-11: combined reward, eq. 12 with alpha from eq. 13
-        with torch.no_grad():
-            r_d = torch.sigmoid(self.D(images))
-            r_hp = torch.zeros_like(r_d)
-            if self.pref is not None:
-                r_hp[self.pref_idx] = self.pref.scores(images[self.pref_idx])
-            # ours: r^ent, the entropy of the run's writing (0 with diversity = 0: the paper)
-            r_ent = knn_entropy_reward(images, cfg.diversity_k) if cfg.diversity > 0 else torch.zeros_like(r_d)
-            if cfg.reward_scale == "standardized":
-                r_d, r_hp, r_ent = _standardize(r_d), _standardize(r_hp), _standardize(r_ent)
-            alpha = alpha_schedule(i, cfg.T, start=cfg.H if cfg.alpha == "delayed" else 0)
-            pref = torch.tensor([s.preference for s in self.specs])[:, None]
-            reward = torch.where(pref, combined_reward(r_hp, r_d, alpha), r_d) + cfg.diversity * r_ent
+        reward, alpha = self.reward(i, images)
         # line 12: the generator, eq. 11
         out_g = self.loss_G(TensorDict(z=batch["z"], action=batch["action"], reward=reward))
         self.opt_G.zero_grad()
@@ -203,6 +196,28 @@ class Algorithm2:
         metrics.update(alpha=alpha, empty=float(images.flatten(2).amax(-1).eq(0).float().mean()))
         self.history.append(metrics)
         return metrics
+
+    @torch.no_grad()
+    def reward(self, i: int, images: torch.Tensor) -> tuple[torch.Tensor, float]:
+        """Algorithm 2, lines 10-11, for iteration i's writing ``[R, N, 1, 28, 28]``: per run
+        ``r = alpha r^HP + (1 - alpha) r^D`` (eq. 12, alpha from eq. 13; ``r^D`` alone for the
+        discriminator-only runs) plus ``beta r^ent`` (ours).  Returns (rewards ``[R, N]``, alpha)."""
+        cfg = self.cfg
+        alpha = alpha_schedule(i, cfg.T, start=cfg.H if cfg.alpha == "delayed" else 0)
+        r_d = torch.sigmoid(self.D(images))
+        r_hp = torch.zeros_like(r_d)
+        if self.pref is not None and alpha > 0:  # alpha = 0: H's reward has no weight, skip it
+            score = self.pref.scores if self.reward_model is None else self.reward_model
+            r_hp[self.pref_idx] = torch.as_tensor(score(images[self.pref_idx]), dtype=r_d.dtype)
+        # r^ent, the entropy of the run's writing (0 with diversity = 0: the paper)
+        r_ent = knn_entropy_reward(images, cfg.diversity_k) if cfg.diversity > 0 else torch.zeros_like(r_d)
+        if cfg.reward_scale == "standardized":
+            r_d, r_hp, r_ent = _standardize(r_d), _standardize(r_hp), _standardize(r_ent)
+        pref = torch.tensor([s.preference for s in self.specs])[:, None]
+        # beta: with diversity_fade the preference runs' entropy weight fades as H's grows
+        beta_pref = cfg.diversity * (1.0 - alpha) if cfg.diversity_fade else cfg.diversity
+        reward = torch.where(pref, combined_reward(r_hp, r_d, alpha) + beta_pref * r_ent, r_d + cfg.diversity * r_ent)
+        return reward, alpha
 
     def _preference_round(self, i: int, batch) -> dict:
         """Algorithm 1, lines 4-16, for every preference run at once."""

@@ -85,19 +85,21 @@ def d_batch(cfg) -> int:
 
 
 def iteration_flops(cfg, preference: bool = True) -> dict[str, int]:
-    """FLOPs of one run's regular iteration of Algorithm 2 by part, and (key ``_round``) the
-    extra work of a preference round (H's training steps)."""
+    """FLOPs of one run's regular iteration (0 < i <= H) of Algorithm 2 by part, and (key
+    ``_round``) the extra work of a preference round (H's training steps).  H scores the writing
+    only once alpha > 0: from i = 1 under eq. 13, after H under the delayed schedule."""
     c, g = critic_layer_flops(), generator_layer_flops(cfg.z_dim, cfg.N_p)
     N, m = cfg.N, d_batch(cfg)
     E = cfg.ensemble if preference else 0
-    return {
+    parts = {
         "G forward, the policy in the collector (N)": sum(g) * N,
         f"D: {cfg.d_steps} steps x fwd+bwd on {m} real + {m} written": cfg.d_steps * _fwd_bwd(c) * 2 * m,
         "D forward, the reward (N)": sum(c) * N,
-        "H forward, the reward (N)": sum(c) * N * E,
+        "H forward, the reward (N)": sum(c) * N * E if cfg.alpha == "paper" else 0,
         "G forward + backward, eq. 11 (N)": _fwd_bwd(g) * N,
         "_round": cfg.h_steps * _fwd_bwd(c) * 2 * cfg.h_batch * E,
     }
+    return parts
 
 
 def counted_step_flops(algo, i: int) -> int:

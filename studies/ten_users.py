@@ -59,6 +59,8 @@ class StudyConfig:
     arm_workers: int = 0  # with --writer arm and --ray: arm workers feeding each group through
     #                       TorchRL's RayCollector (the learner stays in this process)
     seed: int = 0  # seed of evaluation sampling and the permutation test
+    reward: str = "learned"  # r^HP from H ("learned") or, an upper-bound ablation, the oracle
+    #                          users' true utilities ("oracle"; H still learns from the answers)
     progress: bool = True
 
     def __post_init__(self):
@@ -70,6 +72,11 @@ class StudyConfig:
             raise ConfigError(f"arm_workers must be >= 0; got {self.arm_workers}")
         if self.arm_workers and (self.writer != "arm" or not self.ray):
             raise ConfigError("arm_workers needs --writer arm and --ray (local or a cluster address)")
+        if self.reward not in ("learned", "oracle"):
+            raise ConfigError(f"reward must be 'learned' or 'oracle'; got {self.reward!r}")
+        if self.reward == "oracle" and self.human:
+            raise ConfigError("reward 'oracle' rewards G with the oracle users' true utilities; "
+                              f"a person ({self.human}) has none to read")
         if self.samples < 16:
             raise ConfigError(f"samples must be >= 16; got {self.samples}")
         self.numeral_list()
@@ -119,6 +126,22 @@ def split_groups(runs: list[RunSpec], k: int) -> list[list[RunSpec]]:
 
 
 # -- training (one process per group) ---------------------------------------------------------
+def true_utility_reward(specs: list[RunSpec], panel: dict):
+    """The upper-bound ablation's r^HP: each preference run's images scored by its oracle
+    user's true utility (what a perfect H would learn), ``[P, n]``."""
+    pref = [s for s in specs if s.preference]
+    missing = sorted({s.user for s in pref if not hasattr(panel.get(s.user), "utility")})
+    if missing:
+        raise ConfigError(f"reward 'oracle' needs oracle users; no utility for: {', '.join(missing)}")
+
+    def reward(images):
+        import torch
+
+        return torch.stack([torch.as_tensor(panel[s.user].utility(images[p].numpy(), s.numeral), dtype=torch.float32)
+                            for p, s in enumerate(pref)])
+    return reward
+
+
 def train_group(job: dict) -> str:
     """Train one group of runs and write its evaluation artefacts; returns the group folder."""
     import torch
@@ -145,6 +168,7 @@ def train_group(job: dict) -> str:
     log = ComparisonLog(job["log"])
     users = {u: sources[u] for u in {s.user for s in specs if s.preference}}
     bar = job["position"] if job["progress"] else False
+    reward_model = true_utility_reward(specs, panel) if job.get("reward") == "oracle" else None
     if job.get("arm_workers"):  # arm workers anywhere in the Ray cluster feed this learner
         from hitl.distributed import RayArmAlgorithm2
 
@@ -188,7 +212,7 @@ def run_training(study: StudyConfig, cfg: HitlConfig, runs: list[RunSpec], out: 
     jobs = [dict(dir=str(out / "work" / f"group{k}"), specs=[asdict(s) for s in g], hitl=asdict(cfg),
                  panel=study.panel, log=str(out / "comparisons.sqlite"), samples=study.samples,
                  seed=study.seed, progress=study.progress, position=k % study.workers, human=human,
-                 arm_workers=study.arm_workers, ray=study.ray)
+                 arm_workers=study.arm_workers, ray=study.ray, reward=study.reward)
             for k, g in enumerate(groups)]
     if study.arm_workers:  # the learners run here, one group after another; the arms run on Ray
         return [Path(train_group(j)) for j in jobs]
@@ -421,6 +445,9 @@ def evaluate_and_report(study: StudyConfig, cfg: HitlConfig, users, images: dict
              f"T={cfg.T}, H={cfg.H}, S={cfg.S}, K={cfg.K}, N={cfg.N}; {cfg.queries_per_run} answers per user and "
              f"numeral; FID on {n} samples per set against {n} MNIST digits (features of a digit classifier, "
              f"float64). Training: {sum(meta['seconds']):.0f} s of worker time.", "",
+             *([f"**Upper-bound ablation (`--reward oracle`)**: G was rewarded by each oracle user's true "
+                "utility in place of the preference network H; H still learned from the answers.", ""]
+               if study.reward == "oracle" else []),
              "## Findings", "",
              f"- The without-preference model has the smallest FID in {nopref_best} of {len(nums)} numerals "
              f"(paper: 8 of 10).",

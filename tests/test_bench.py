@@ -13,6 +13,7 @@ from tests_support import InkRater
     (True, HitlConfig()),
     (True, HitlConfig(N=32, d_steps=3, d_batch=16, N_p=4, z_dim=6)),
     (False, HitlConfig(N=16, K=4)),
+    (True, HitlConfig(alpha="paper")),  # eq. 13: alpha > 0 from i = 1, so H scores the writing
 ])
 def test_floor_flops_are_the_flops_torch_counts(preference, cfg):
     spec = RunSpec("ink/4" if preference else "nopref/4", 4, user="ink" if preference else "", preference=preference)

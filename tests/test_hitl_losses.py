@@ -169,4 +169,4 @@ def test_config_names_bad_fields_and_values():
     with pytest.raises(ConfigError, match="diversity_k"):
         HitlConfig(N=16, K=4, diversity_k=16)
     paper = HitlConfig.paper()
-    assert paper.alpha == "paper" and paper.h_steps == 1 and paper.diversity == 0.0
+    assert paper.alpha == "paper" and paper.h_steps == 1 and paper.diversity == 0.0 and not paper.diversity_fade

@@ -183,3 +183,38 @@ def test_processes_opening_a_new_log_at_once_all_get_it(tmp_path):
         for path in paths:
             assert list(pool.map(_open_log_and_count, [path] * 8)) == [0] * 8
     # (a foreign database is still refused untouched: test_corrupt_or_foreign_logs_give_clear_errors)
+
+
+def test_a_reward_model_replaces_h_only_once_alpha_is_positive():
+    """``reward_model`` supplies r^HP in eq. 12 for the preference runs; while alpha = 0
+    (delayed schedule, i <= H) nothing scores the writing, since eq. 12 gives it no weight."""
+    calls = []
+
+    def more_ink(images):
+        calls.append(tuple(images.shape))
+        return images.flatten(2).sum(-1)
+
+    cfg = HitlConfig(T=8, H=4, S=2, K=4, N=16, seed=5)
+    specs = [RunSpec("nopref/3", 3, preference=False), RunSpec("ink/3", 3, user="ink"), RunSpec("ink/8", 8, user="ink")]
+    Algorithm2(specs, {"ink": InkRater()}, cfg, reward_model=more_ink).train()
+    assert calls == [(2, 16, 1, 28, 28)] * 3  # i = 5, 6, 7: alpha = (i - H) / (T - H) > 0
+
+
+def test_diversity_fade_hands_the_entropy_weight_to_h():
+    """With ``diversity_fade`` a preference run's reward is eq. 12 + beta (1 - alpha) r^ent: it
+    differs from the constant-beta reward by exactly -beta alpha z(r^ent); the discriminator-only
+    run keeps beta r^ent."""
+    cfg = HitlConfig(T=10, H=4, S=2, K=4, N=16, seed=6, diversity=0.5, diversity_fade=False)
+    specs = [RunSpec("nopref/3", 3, preference=False), RunSpec("ink/3", 3, user="ink")]
+    algo = Algorithm2(specs, {"ink": InkRater()}, cfg)
+    algo.train(until=7)
+    images = algo.sample(16, seed=1)[0]
+    constant, alpha = algo.reward(8, images)
+    algo.cfg.diversity_fade = True
+    faded, alpha_f = algo.reward(8, images)
+    assert alpha == alpha_f == pytest.approx(4 / 6)
+    from hitl.losses import knn_entropy_reward
+    from hitl.train import _standardize
+    z_ent = _standardize(knn_entropy_reward(images, cfg.diversity_k))
+    torch.testing.assert_close(faded[0], constant[0], rtol=0, atol=0)
+    torch.testing.assert_close(faded[1] - constant[1], -0.5 * alpha * z_ent[1], rtol=0, atol=1e-6)

@@ -9,9 +9,12 @@ import json
 
 import numpy as np
 import pytest
+import torch
 
 from hitl.config import ConfigError, HitlConfig
-from studies.ten_users import StudyConfig, run_study
+from hitl.train import RunSpec
+from oracles import load_panel
+from studies.ten_users import StudyConfig, run_study, true_utility_reward
 
 REDUCED = dict(users="Ada,Ben,Eve", numerals="1,7", seeds="0,1", samples=300, groups=2,
                efficiency_users=1, efficiency_numerals=1, efficiency_rounds=4, permutations=500, progress=False)
@@ -55,3 +58,19 @@ def test_study_options_are_checked(tmp_path):
         StudyConfig(numerals="1,12")
     with pytest.raises(ConfigError, match="unknown user"):
         run_study(StudyConfig(users="Nobody", out=str(tmp_path)), HITL)
+    with pytest.raises(ConfigError, match="reward"):
+        StudyConfig(reward="perfect")
+    with pytest.raises(ConfigError, match="a person"):
+        StudyConfig(reward="oracle", human="Ada")
+
+
+def test_the_upper_bound_ablation_rewards_each_run_by_its_users_true_utility(mnist):
+    panel = {u.name: u for u in load_panel()}
+    specs = [RunSpec("nopref/3", 3, preference=False), RunSpec("Ada/3", 3, user="Ada"), RunSpec("Gus/7", 7, user="Gus")]
+    images = torch.as_tensor(np.stack([mnist.of(3)[:20], mnist.of(7)[:20]]))
+    r = true_utility_reward(specs, panel)(images)
+    assert r.shape == (2, 20)
+    np.testing.assert_allclose(r[0].numpy(), panel["Ada"].utility(images[0].numpy(), 3), rtol=1e-6)
+    np.testing.assert_allclose(r[1].numpy(), panel["Gus"].utility(images[1].numpy(), 7), rtol=1e-6)
+    with pytest.raises(ConfigError, match="no utility for: Ada"):
+        true_utility_reward(specs, {"Gus": panel["Gus"]})
