@@ -173,9 +173,9 @@ def train_group(job: dict) -> str:
         from hitl.distributed import RayArmAlgorithm2
 
         algo = RayArmAlgorithm2(specs, users, cfg, log=log, out_dir=gdir, progress=bar, address=job["ray"],
-                                num_workers=job["arm_workers"])
+                                num_workers=job["arm_workers"], reward_model=reward_model)
     else:
-        algo = Algorithm2(specs, users, cfg, log=log, out_dir=gdir, progress=bar)
+        algo = Algorithm2(specs, users, cfg, log=log, out_dir=gdir, progress=bar, reward_model=reward_model)
     algo.train()
     images, _ = algo.sample(job["samples"], seed=job["seed"])
     held, _ = algo.sample(400, seed=job["seed"] + 7919)  # held-out writing for H's accuracy

@@ -74,3 +74,16 @@ def test_the_upper_bound_ablation_rewards_each_run_by_its_users_true_utility(mni
     np.testing.assert_allclose(r[1].numpy(), panel["Gus"].utility(images[1].numpy(), 7), rtol=1e-6)
     with pytest.raises(ConfigError, match="no utility for: Ada"):
         true_utility_reward(specs, {"Gus": panel["Gus"]})
+
+
+def test_reward_oracle_trains_g_on_the_true_utilities(tmp_path):
+    """The study wires the ablation through: same seeds, same answers asked of the same users,
+    but G follows the true utility, so its writing (and Table 3) differs from the learned run."""
+    tiny = dict(users="Ada", numerals="1", seeds="0,1", samples=16, efficiency_users=0, permutations=10,
+                progress=False, workers=1)
+    cfg = HitlConfig(T=16, H=6, S=2, K=4, N=16, h_steps=2)
+    learned = run_study(StudyConfig(out=str(tmp_path / "learned"), **tiny), cfg)
+    oracle = run_study(StudyConfig(out=str(tmp_path / "oracle"), reward="oracle", **tiny), cfg)
+    assert learned["table3"]["nopref/1"] == oracle["table3"]["nopref/1"]  # no preference: no change
+    assert learned["table3"]["Ada/1"] != oracle["table3"]["Ada/1"]
+    assert "Upper-bound ablation" in (tmp_path / "oracle" / "report.md").read_text()
