@@ -91,7 +91,7 @@ def iteration_flops(cfg, preference: bool = True) -> dict[str, int]:
     c, g = critic_layer_flops(), generator_layer_flops(cfg.z_dim, cfg.N_p)
     N, m = cfg.N, d_batch(cfg)
     E = cfg.ensemble if preference else 0
-    parts = {
+    return {
         "G forward, the policy in the collector (N)": sum(g) * N,
         f"D: {cfg.d_steps} steps x fwd+bwd on {m} real + {m} written": cfg.d_steps * _fwd_bwd(c) * 2 * m,
         "D forward, the reward (N)": sum(c) * N,
@@ -99,7 +99,6 @@ def iteration_flops(cfg, preference: bool = True) -> dict[str, int]:
         "G forward + backward, eq. 11 (N)": _fwd_bwd(g) * N,
         "_round": cfg.h_steps * _fwd_bwd(c) * 2 * cfg.h_batch * E,
     }
-    return parts
 
 
 def counted_step_flops(algo, i: int) -> int:

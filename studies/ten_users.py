@@ -445,7 +445,7 @@ def evaluate_and_report(study: StudyConfig, cfg: HitlConfig, users, images: dict
              f"T={cfg.T}, H={cfg.H}, S={cfg.S}, K={cfg.K}, N={cfg.N}; {cfg.queries_per_run} answers per user and "
              f"numeral; FID on {n} samples per set against {n} MNIST digits (features of a digit classifier, "
              f"float64). Training: {sum(meta['seconds']):.0f} s of worker time.", "",
-             *([f"**Upper-bound ablation (`--reward oracle`)**: G was rewarded by each oracle user's true "
+             *(["**Upper-bound ablation (`--reward oracle`)**: G was rewarded by each oracle user's true "
                 "utility in place of the preference network H; H still learned from the answers.", ""]
                if study.reward == "oracle" else []),
              "## Findings", "",
