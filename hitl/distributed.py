@@ -153,14 +153,16 @@ class RayArmAlgorithm2(Algorithm2):
 
     def __init__(self, specs, sources=None, cfg: HitlConfig | None = None, data=None, log=None, out_dir=None,
                  progress: bool = False, writer_kwargs: dict | None = None, *, address: str = "local",
-                 num_workers: int = 2, reward_model=None):
+                 num_workers: int = 2, reward_model=None,
+                 preference_model=None):
         cfg = cfg or HitlConfig(writer="arm")
         if cfg.writer != "arm":
             raise ValueError(f"RayArmAlgorithm2 collects with arm workers; cfg.writer is {cfg.writer!r}")
         self.num_workers = int(num_workers)
         self._numerals = [s.numeral for s in specs]
         _worker_layout(self._numerals, cfg.N, self.num_workers)
-        super().__init__(specs, sources, cfg, data, log, out_dir, progress, writer_kwargs, reward_model)
+        super().__init__(specs, sources, cfg, data, log, out_dir, progress, writer_kwargs, reward_model,
+                         preference_model)
         self._owns_ray = connect(address)
         # the workers' policy: the same G (shared parameters) on a worker's batch of R * N / W
         self.worker_policy = make_policy(self.G, self.R, self.cfg.Sigma)

@@ -104,3 +104,126 @@ class PreferenceLearner:
         for p, v in state["pairs"].items():
             self.pairs[int(p)] = {"left": list(v["left"].numpy()), "right": list(v["right"].numpy()),
                                   "mu": v["mu"].tolist()}
+
+
+class DescriptorPreferenceLearner:
+    """H as a Bradley-Terry model linear in style descriptors (ours, not the paper's CNN):
+    ``H(x) = w . phi(x)`` with ``phi = [f, f^2]`` of a descriptor vector ``f(x)``, the linear
+    reward over hand-designed features of active preference-based reward learning (Sadigh et
+    al. 2017).  Same interface as :class:`PreferenceLearner`, so Algorithm 2, active selection
+    and the checkpoints use either.
+
+    ``featurize(images [M, 1, 28, 28], numerals [M]) -> [M, F]`` is injected (``hitl`` sees no
+    oracle); ``numerals`` gives each run's numeral.  Each fit solves eq. 2 plus ``l2 |w|^2`` to
+    convergence by Newton's method on every answer so far (the ``steps``/``batch`` of the CNN
+    do not apply); ensemble member e > 0 fits a bootstrap resample, member 0 all answers."""
+
+    def __init__(self, seeds, numerals, featurize, ensemble: int = 1, l2: float = 1e-3, newton_steps: int = 25):
+        if len(numerals) != len(seeds):
+            raise ValueError(f"one numeral per run: {len(seeds)} runs but {len(numerals)} numerals")
+        self.P, self.E = len(seeds), int(ensemble)
+        self.numerals = [int(n) for n in numerals]
+        self.featurize, self.l2, self.newton_steps = featurize, float(l2), int(newton_steps)
+        self.pairs = [{"left": [], "right": [], "mu": [], "phi_l": [], "phi_r": []} for _ in range(self.P)]
+        self.w = None  # [P, E, 2F] weights on the standardised phi; None before the first fit
+        self.scale = None  # [P, 2F] each run's phi spread over its answered images
+
+    def _phi(self, images: np.ndarray, numerals: np.ndarray) -> np.ndarray:
+        f = np.asarray(self.featurize(images, numerals), np.float64)
+        return np.concatenate([f, f * f], 1)
+
+    def add(self, p: int, left, right, mu: float) -> None:
+        if mu is None or not np.isfinite(mu):
+            raise ValueError("a pair answered Neither (mu undefined) is abandoned, not added")
+        left, right = np.asarray(left, np.float32), np.asarray(right, np.float32)
+        phi = self._phi(np.stack([left, right]), np.full(2, self.numerals[p]))
+        pr = self.pairs[p]
+        pr["left"].append(left), pr["right"].append(right), pr["mu"].append(float(mu))
+        pr["phi_l"].append(phi[0]), pr["phi_r"].append(phi[1])
+
+    def count(self, p: int) -> int:
+        return len(self.pairs[p]["mu"])
+
+    def fit(self, steps: int = 0, batch: int = 0, gen: torch.Generator | None = None, only=None) -> float:
+        """Newton's method on eq. 2 + L2 for every run and member; returns the accuracy of
+        member 0 on the decisive answers it was fitted to (mean over runs)."""
+        if only is not None:
+            raise ValueError("the descriptor H refits on every answer (h_replay=True); got only=")
+        gen = gen or torch.Generator().manual_seed(0)
+        n_max = max(self.count(p) for p in range(self.P))
+        if n_max == 0:
+            return float("nan")
+        F2 = next(len(pr["phi_l"][0]) for pr in self.pairs if pr["mu"])
+        d = torch.zeros(self.P, n_max, F2, dtype=torch.float64)  # phi(left) - phi(right), standardised
+        mu = torch.full((self.P, n_max), 0.5, dtype=torch.float64)
+        valid = torch.zeros(self.P, n_max, dtype=torch.float64)
+        scale = torch.ones(self.P, F2, dtype=torch.float64)
+        for p, pr in enumerate(self.pairs):
+            n = len(pr["mu"])
+            if n:
+                pl, prr = torch.as_tensor(np.stack(pr["phi_l"])), torch.as_tensor(np.stack(pr["phi_r"]))
+                scale[p] = torch.cat([pl, prr]).std(0, unbiased=False).clamp_min(1e-3)
+                d[p, :n] = (pl - prr) / scale[p]
+                mu[p, :n] = torch.as_tensor(pr["mu"], dtype=torch.float64)
+                valid[p, :n] = 1.0
+        # bootstrap counts per member (member 0: every answer once)
+        counts = valid[:, None].repeat(1, self.E, 1)
+        for p in range(self.P):
+            n = self.count(p)
+            for e in range(1, self.E):
+                if n:
+                    idx = torch.randint(n, (n,), generator=gen)
+                    counts[p, e, :n] = torch.bincount(idx, minlength=n).double()
+        w = torch.zeros(self.P, self.E, F2, dtype=torch.float64)
+        dd = d[:, None].expand(-1, self.E, -1, -1)  # [P, E, n, F2]
+        m = counts.sum(-1).clamp_min(1.0)[..., None]  # answers per member
+        eye = torch.eye(F2, dtype=torch.float64)
+        for _ in range(self.newton_steps):
+            z = (dd @ w[..., None]).squeeze(-1)  # [P, E, n]
+            s = torch.sigmoid(z)
+            grad = ((counts * (s - mu[:, None]))[..., None] * dd).sum(-2) / m + 2 * self.l2 * w
+            hw = counts * s * (1 - s)
+            hess = (dd.transpose(-1, -2) * hw[:, :, None]) @ dd / m[..., None] + 2 * self.l2 * eye
+            w = w - torch.linalg.solve(hess, grad[..., None]).squeeze(-1)
+        self.w, self.scale = w, scale
+        z0 = (d @ w[:, 0, :, None]).squeeze(-1)
+        decisive = valid * (mu != 0.5).double()
+        acc = ((z0 > 0).double() == (mu > 0.5).double()).double() * decisive
+        return float(acc.sum() / decisive.sum().clamp_min(1.0))
+
+    @torch.no_grad()
+    def member_scores(self, images: torch.Tensor) -> torch.Tensor:
+        """Rewards ``[P, E, n]`` of images ``[P, n, 1, 28, 28]`` (0 before the first fit)."""
+        P, n = images.shape[:2]
+        if self.w is None:
+            return torch.zeros(P, self.E, n)
+        nums = np.repeat(self.numerals, n)
+        phi = torch.as_tensor(self._phi(images.reshape(P * n, 1, 28, 28).numpy(), nums)).reshape(P, n, -1)
+        return ((phi / self.scale[:, None]) @ self.w.transpose(1, 2)).transpose(1, 2).float()
+
+    def scores(self, images: torch.Tensor) -> torch.Tensor:
+        return self.member_scores(images).mean(1)
+
+    def accuracy(self, p: int, left, right, prefer_left) -> float:
+        l = torch.as_tensor(np.asarray(left, np.float32))
+        r = torch.as_tensor(np.asarray(right, np.float32))
+        imgs = torch.zeros(self.P, 2 * len(l), 1, 28, 28)
+        imgs[p] = torch.cat([l, r])
+        s = self.scores(imgs)[p].numpy()
+        return float(((s[:len(l)] > s[len(l):]) == np.asarray(prefer_left, bool)).mean())
+
+    def state_dict(self) -> dict:
+        pairs = {}
+        for p, pr in enumerate(self.pairs):
+            n = len(pr["mu"])
+            pairs[str(p)] = {"left": torch.as_tensor(np.stack(pr["left"])) if n else torch.zeros(0, 1, 28, 28),
+                             "right": torch.as_tensor(np.stack(pr["right"])) if n else torch.zeros(0, 1, 28, 28),
+                             "mu": torch.as_tensor(pr["mu"], dtype=torch.float32)}
+        return {"w": self.w, "scale": self.scale, "pairs": pairs}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.w, self.scale = state["w"], state["scale"]
+        for p, v in state["pairs"].items():
+            self.pairs[int(p)] = {"left": [], "right": [], "mu": [], "phi_l": [], "phi_r": []}
+            for left, right, mu in zip(v["left"].numpy(), v["right"].numpy(), v["mu"].tolist()):
+                self.add(int(p), left, right, mu)

@@ -94,12 +94,17 @@ class Algorithm2:
     def __init__(self, specs: Sequence[RunSpec], sources: Mapping[str, FeedbackSource] | None = None,
                  cfg: HitlConfig | None = None, data: DigitData | None = None,
                  log: ComparisonLog | None = None, out_dir: str | Path | None = None,
-                 progress: bool | int = False, writer_kwargs: dict | None = None, reward_model=None):
+                 progress: bool | int = False, writer_kwargs: dict | None = None, reward_model=None,
+                 preference_model=None):
         self.cfg = cfg = cfg or HitlConfig()
         # r^HP of eq. 12 comes from H unless a reward model replaces it: a callable from the
         # preference runs' images [P, n, 1, 28, 28] to rewards [P, n] (e.g. an upper-bound
         # ablation with the users' true utilities; H still learns from the answers)
         self.reward_model = reward_model
+        # H itself: by default the paper's CNN (an ensemble of cfg.ensemble); a factory
+        # ``preference_model(seeds, specs)`` of the preference runs may put another model with
+        # PreferenceLearner's interface in its place (e.g. DescriptorPreferenceLearner)
+        self.preference_model = preference_model
         self.specs = list(specs)
         if not self.specs:
             raise ValueError("no runs to train")
@@ -127,8 +132,11 @@ class Algorithm2:
         self.G = Generator(seeds, cfg.z_dim, cfg.N_p)
         self.D = ConvCritic(seeds, "D")
         # H and its answered pairs (Algorithm 1's data set D and M, accumulated per run)
-        self.pref = PreferenceLearner([seeds[r] for r in self.pref_idx], cfg.ensemble, cfg.lr_H) \
-            if self.pref_idx else None
+        self.pref = None
+        if self.pref_idx:
+            pseeds, pspecs = [seeds[r] for r in self.pref_idx], [self.specs[r] for r in self.pref_idx]
+            self.pref = (PreferenceLearner(pseeds, cfg.ensemble, cfg.lr_H) if preference_model is None
+                         else preference_model(pseeds, pspecs))
         self.opt_G = _adam(self.G.parameters(), cfg.lr_G)
         self.opt_D = _adam(self.D.parameters(), cfg.lr_D)
         self.loss_D = DiscriminatorLoss(self.D, (cfg.real_label_lo, cfg.real_label_hi),

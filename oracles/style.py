@@ -760,3 +760,19 @@ def reference_stats() -> ReferenceStats:
             s[n] = max((q3 - q1) / 1.349, 1e-6)
         centre[name], spread[name] = c, s
     return ReferenceStats(centre, spread)
+
+
+DESCRIPTOR_CLIP = 5.0  # z units; an empty image (NaN) reads as this far out on every measurement
+
+
+def descriptors(images, numerals) -> np.ndarray:
+    """``[B, 7]`` float64: every measurement in z units of the numeral's MNIST digits (the
+    order of ``NAMES``), clipped to +-DESCRIPTOR_CLIP, NaN -> +DESCRIPTOR_CLIP.  The feature
+    vector of a descriptor-based preference model (``hitl.preference.DescriptorPreferenceLearner``);
+    it says what is measured, not what any user wants."""
+    x = as_images(images)
+    nums = as_numerals(numerals, len(x))
+    m = measure(x, nums)
+    ref = reference_stats()
+    z = np.stack([ref.standardise(k, m[k], nums) for k in NAMES], 1)
+    return np.clip(np.nan_to_num(z, nan=DESCRIPTOR_CLIP), -DESCRIPTOR_CLIP, DESCRIPTOR_CLIP)

@@ -38,6 +38,9 @@ from hitl.train import RunSpec
 GRADES = ("Poor", "Fair", "Good")
 
 
+H_MODELS = ("cnn", "descriptors")
+
+
 @dataclass
 class StudyConfig:
     panel: str = ""  # panel file (TOML/JSON); "" = the default ten users
@@ -61,6 +64,8 @@ class StudyConfig:
     seed: int = 0  # seed of evaluation sampling and the permutation test
     reward: str = "learned"  # r^HP from H ("learned") or, an upper-bound ablation, the oracle
     #                          users' true utilities ("oracle"; H still learns from the answers)
+    h_model: str = "cnn"  # H: the paper's CNN ("cnn") or a Bradley-Terry model linear in style
+    #                       descriptors ("descriptors", oracles.style.descriptors; ours)
     progress: bool = True
 
     def __post_init__(self):
@@ -74,6 +79,8 @@ class StudyConfig:
             raise ConfigError("arm_workers needs --writer arm and --ray (local or a cluster address)")
         if self.reward not in ("learned", "oracle"):
             raise ConfigError(f"reward must be 'learned' or 'oracle'; got {self.reward!r}")
+        if self.h_model not in H_MODELS:
+            raise ConfigError(f"h_model must be one of {', '.join(H_MODELS)}; got {self.h_model!r}")
         if self.reward == "oracle" and self.human:
             raise ConfigError("reward 'oracle' rewards G with the oracle users' true utilities; "
                               f"a person ({self.human}) has none to read")
@@ -142,6 +149,23 @@ def true_utility_reward(specs: list[RunSpec], panel: dict):
     return reward
 
 
+def preference_model(h_model: str, ensemble: int):
+    """The factory Algorithm 2 builds H with (``None``: the paper's CNN).  ``descriptors``: a
+    Bradley-Terry model linear in ``[f, f^2]`` of the style descriptors ``f`` (z units of the
+    numeral's MNIST digits), the realizable case where H reads what the oracles measure but
+    must learn from the answers which way and how much each user cares."""
+    if h_model == "cnn":
+        return None
+    if h_model != "descriptors":
+        raise ConfigError(f"h_model must be one of {', '.join(H_MODELS)}; got {h_model!r}")
+    from hitl.preference import DescriptorPreferenceLearner
+    from oracles.style import descriptors
+
+    def make(seeds, specs):
+        return DescriptorPreferenceLearner(seeds, [s.numeral for s in specs], descriptors, ensemble)
+    return make
+
+
 def train_group(job: dict) -> str:
     """Train one group of runs and write its evaluation artefacts; returns the group folder."""
     import torch
@@ -169,13 +193,16 @@ def train_group(job: dict) -> str:
     users = {u: sources[u] for u in {s.user for s in specs if s.preference}}
     bar = job["position"] if job["progress"] else False
     reward_model = true_utility_reward(specs, panel) if job.get("reward") == "oracle" else None
+    h_factory = preference_model(job.get("h_model", "cnn"), cfg.ensemble)
     if job.get("arm_workers"):  # arm workers anywhere in the Ray cluster feed this learner
         from hitl.distributed import RayArmAlgorithm2
 
         algo = RayArmAlgorithm2(specs, users, cfg, log=log, out_dir=gdir, progress=bar, address=job["ray"],
-                                num_workers=job["arm_workers"], reward_model=reward_model)
+                                num_workers=job["arm_workers"], reward_model=reward_model,
+                                preference_model=h_factory)
     else:
-        algo = Algorithm2(specs, users, cfg, log=log, out_dir=gdir, progress=bar, reward_model=reward_model)
+        algo = Algorithm2(specs, users, cfg, log=log, out_dir=gdir, progress=bar, reward_model=reward_model,
+                          preference_model=h_factory)
     algo.train()
     images, _ = algo.sample(job["samples"], seed=job["seed"])
     held, _ = algo.sample(400, seed=job["seed"] + 7919)  # held-out writing for H's accuracy
@@ -212,7 +239,7 @@ def run_training(study: StudyConfig, cfg: HitlConfig, runs: list[RunSpec], out: 
     jobs = [dict(dir=str(out / "work" / f"group{k}"), specs=[asdict(s) for s in g], hitl=asdict(cfg),
                  panel=study.panel, log=str(out / "comparisons.sqlite"), samples=study.samples,
                  seed=study.seed, progress=study.progress, position=k % study.workers, human=human,
-                 arm_workers=study.arm_workers, ray=study.ray, reward=study.reward)
+                 arm_workers=study.arm_workers, ray=study.ray, reward=study.reward, h_model=study.h_model)
             for k, g in enumerate(groups)]
     if study.arm_workers:  # the learners run here, one group after another; the arms run on Ray
         return [Path(train_group(j)) for j in jobs]
@@ -262,7 +289,10 @@ def query_efficiency(study: StudyConfig, cfg: HitlConfig, users, pools: dict, ou
         return {}
     curves = {}
     for mode in ("random", "active"):
-        learner = PreferenceLearner([stream_seed(study.seed, u.name, n) for u, n in cases], ensemble=3, lr=cfg.lr_H)
+        seeds = [stream_seed(study.seed, u.name, n) for u, n in cases]
+        factory = preference_model(study.h_model, 3)
+        learner = (PreferenceLearner(seeds, ensemble=3, lr=cfg.lr_H) if factory is None
+                   else factory(seeds, [RunSpec(f"efficiency/{u.name}/{n}", n, u.name) for u, n in cases]))
         test = []
         for u, n in cases:
             x = pools[n]
@@ -353,7 +383,10 @@ def evaluate_and_report(study: StudyConfig, cfg: HitlConfig, users, images: dict
         for i in range(len(names)):
             for j in range(len(names)):
                 block = m[i * k:(i + 1) * k, j * k:(j + 1) * k]
-                inter_user[i, j] += (block[~np.eye(k, dtype=bool)].mean() if i == j else block.mean()) / len(nums)
+                if i == j:  # two seeds of the same user; with one seed there is no intra-user noise
+                    inter_user[i, j] += (block[~np.eye(k, dtype=bool)].mean() if k > 1 else np.nan) / len(nums)
+                else:
+                    inter_user[i, j] += block.mean() / len(nums)
     perm = permutation_test(mats, labels, study.permutations, seed=study.seed) if len(seeds) > 1 and len(names) > 1 else {}
     off = ~np.eye(len(names), dtype=bool)
     inter_mean = float(inter_user[off].mean()) if len(names) > 1 else float("nan")
@@ -397,7 +430,11 @@ def evaluate_and_report(study: StudyConfig, cfg: HitlConfig, users, images: dict
     for d, m in zip(nums, mats):
         from studies.divergence import ratio
 
-        inter, intra, r = ratio(m, labels) if len(seeds) > 1 and len(names) > 1 else (np.nan, np.nan, np.nan)
+        if len(seeds) > 1 and len(names) > 1:
+            inter, intra, r = ratio(m, labels)
+        else:  # one seed: the inter-user FID is defined, the intra-user noise is not
+            inter = float(m[labels[:, None] != labels[None, :]].mean()) if len(names) > 1 else np.nan
+            intra = r = np.nan
         per_num_rows.append([d, inter, intra, r])
     write_csv(out / "divergence_by_numeral.csv", ["numeral", "inter-user FID", "intra-user FID", "ratio"], per_num_rows)
     figs = {}
@@ -448,13 +485,21 @@ def evaluate_and_report(study: StudyConfig, cfg: HitlConfig, users, images: dict
              *(["**Upper-bound ablation (`--reward oracle`)**: G was rewarded by each oracle user's true "
                 "utility in place of the preference network H; H still learned from the answers.", ""]
                if study.reward == "oracle" else []),
+             *(["**Descriptor H (`--h_model descriptors`)**: H was a Bradley-Terry model linear in the style "
+                "descriptors and their squares (`oracles.style.descriptors`), fitted to the answers, in place "
+                "of the paper's CNN: it reads what the oracles measure, and learns from the answers which way "
+                "and how much each user cares.", ""]
+               if study.h_model == "descriptors" else []),
              "## Findings", "",
              f"- The without-preference model has the smallest FID in {nopref_best} of {len(nums)} numerals "
              f"(paper: 8 of 10).",
-             f"- Mean inter-user FID {inter_mean:.2f} against intra-user (two seeds) FID {intra_mean:.2f}: ratio "
-             f"{findings['divergence_ratio']:.2f}" + (f"; permutation test p = {perm['p_value']:.4g} "
-                                                     f"({perm['permutations']} permutations, null mean ratio "
-                                                     f"{perm['null_mean']:.2f})." if perm else "."),
+             (f"- Mean inter-user FID {inter_mean:.2f} against intra-user (two seeds) FID {intra_mean:.2f}: ratio "
+              f"{findings['divergence_ratio']:.2f}" + (f"; permutation test p = {perm['p_value']:.4g} "
+                                                      f"({perm['permutations']} permutations, null mean ratio "
+                                                      f"{perm['null_mean']:.2f})." if perm else ".")
+              if len(seeds) > 1 else
+              f"- Mean inter-user FID {inter_mean:.2f}; the intra-user noise (and so the ratio) needs at least "
+              f"two seeds (--seeds 0,1)."),
              f"- Own-model win rate against the without-preference model: min {min(win_nopref.values()):.2f}, "
              f"mean {np.mean(list(win_nopref.values())):.2f} (per user below).", "",
              "## Table 3: FID against MNIST (smallest per row in bold)", "",

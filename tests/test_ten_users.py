@@ -87,3 +87,18 @@ def test_reward_oracle_trains_g_on_the_true_utilities(tmp_path):
     assert learned["table3"]["nopref/1"] == oracle["table3"]["nopref/1"]  # no preference: no change
     assert learned["table3"]["Ada/1"] != oracle["table3"]["Ada/1"]
     assert "Upper-bound ablation" in (tmp_path / "oracle" / "report.md").read_text()
+
+
+def test_one_seed_reports_the_inter_user_fid_and_says_why_there_is_no_ratio(tmp_path):
+    """With one seed the intra-user noise is undefined: the report says so instead of a NaN
+    ratio, and the inter-user FID (which one seed does define) is still reported."""
+    tiny = dict(users="Ada,Ben", numerals="1", seeds="0", samples=16, efficiency_users=0, permutations=10,
+                progress=False, workers=1)
+    cfg = HitlConfig(T=16, H=6, S=2, K=4, N=16, h_steps=2)
+    f = run_study(StudyConfig(out=str(tmp_path / "one"), **tiny), cfg)
+    assert np.isfinite(f["inter_user_fid"]) and f["inter_user_fid"] > 0
+    assert np.isnan(f["intra_user_fid"]) and np.isnan(f["divergence_ratio"])
+    report = (tmp_path / "one" / "report.md").read_text()
+    assert "needs at least two seeds" in report
+    rows = (tmp_path / "one" / "divergence_by_numeral.csv").read_text().splitlines()
+    assert float(rows[1].split(",")[1]) == pytest.approx(f["inter_user_fid"])
