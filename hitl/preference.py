@@ -1,9 +1,14 @@
 """The preference network's learner (Algorithm 1, lines 16-17): H for P runs, each with an
-ensemble of E members, its optimiser and the pairs answered so far.
+ensemble of E members, and the pairs answered so far.
 
-Used by Algorithm 2 and by the query-efficiency experiments.  Each ensemble member draws its own
-minibatches from its run's answers (a bootstrap), which is what makes their disagreement a
-useful signal for active pair selection.
+* :class:`PreferenceLearner` — the paper's CNN H, trained by Adam on eq. 2.  Each ensemble
+  member draws its own minibatches from its run's answers (a bootstrap), which is what makes
+  their disagreement a useful signal for active pair selection.
+* :class:`DescriptorPreferenceLearner` — ours: H linear in injected image descriptors, eq. 2
+  solved exactly per round.
+* :class:`AnsweredPairs` — what both share, and the interface Algorithm 2 and the
+  query-efficiency experiments use (``add``, ``count``, ``fit``, ``member_scores``, ``scores``,
+  ``accuracy``, ``state_dict``), so any model with it can take H's place.
 """
 from __future__ import annotations
 
@@ -15,12 +20,15 @@ from hitl.losses import PreferenceLoss
 from hitl.networks import ConvCritic, stream_seed
 
 
-class PreferenceLearner:
-    def __init__(self, seeds, ensemble: int = 1, lr: float = 1e-3):
-        self.P, self.E = len(seeds), int(ensemble)
-        self.net = ConvCritic([stream_seed(s, e) for s in seeds for e in range(self.E)], "H")
-        self.opt = torch.optim.Adam(self.net.parameters(), lr=lr, betas=(0.5, 0.999))
-        self.loss = PreferenceLoss(self.net)
+class AnsweredPairs:
+    """What every preference model of P runs shares (the interface Algorithm 2 uses): the pairs
+    answered so far (Algorithm 1's data set D and M), ``count``, ``scores`` (the ensemble mean
+    of ``member_scores``), held-out ``accuracy`` and the pairs' part of a checkpoint."""
+
+    P: int
+    E: int
+
+    def _init_pairs(self) -> None:
         self.pairs = [{"left": [], "right": [], "mu": []} for _ in range(self.P)]
 
     def add(self, p: int, left, right, mu: float) -> None:
@@ -33,6 +41,49 @@ class PreferenceLearner:
 
     def count(self, p: int) -> int:
         return len(self.pairs[p]["mu"])
+
+    def member_scores(self, images: torch.Tensor) -> torch.Tensor:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def scores(self, images: torch.Tensor) -> torch.Tensor:
+        """r^HP: the ensemble's mean reward ``[P, n]``."""
+        return self.member_scores(images).mean(1)
+
+    def accuracy(self, p: int, left, right, prefer_left) -> float:
+        """Agreement with decisive judgements on held-out pairs of run p."""
+        l = torch.as_tensor(np.asarray(left, np.float32))
+        r = torch.as_tensor(np.asarray(right, np.float32))
+        imgs = torch.zeros(self.P, 2 * len(l), 1, 28, 28)
+        imgs[p] = torch.cat([l, r])
+        s = self.scores(imgs)[p].numpy()
+        return float(((s[:len(l)] > s[len(l):]) == np.asarray(prefer_left, bool)).mean())
+
+    def _pairs_state(self) -> dict:
+        pairs = {}
+        for p, pr in enumerate(self.pairs):
+            n = len(pr["mu"])
+            pairs[str(p)] = {"left": torch.as_tensor(np.stack(pr["left"])) if n else torch.zeros(0, 1, 28, 28),
+                             "right": torch.as_tensor(np.stack(pr["right"])) if n else torch.zeros(0, 1, 28, 28),
+                             "mu": torch.as_tensor(pr["mu"], dtype=torch.float32)}
+        return pairs
+
+    def _load_pairs(self, pairs: dict) -> None:
+        """Re-add every checkpointed pair (through ``add``, so derived caches are rebuilt)."""
+        self._init_pairs()
+        for p, v in pairs.items():
+            for left, right, mu in zip(v["left"].numpy(), v["right"].numpy(), v["mu"].tolist()):
+                self.add(int(p), left, right, mu)
+
+
+class PreferenceLearner(AnsweredPairs):
+    """The paper's H: the CNN of ``hitl.networks.ConvCritic``, E members per run, Adam on eq. 2."""
+
+    def __init__(self, seeds, ensemble: int = 1, lr: float = 1e-3):
+        self.P, self.E = len(seeds), int(ensemble)
+        self.net = ConvCritic([stream_seed(s, e) for s in seeds for e in range(self.E)], "H")
+        self.opt = torch.optim.Adam(self.net.parameters(), lr=lr, betas=(0.5, 0.999))
+        self.loss = PreferenceLoss(self.net)
+        self._init_pairs()
 
     def fit(self, steps: int, batch: int, gen: torch.Generator, only=None) -> float:
         """Adam steps on eq. 2.  ``only``: per run, the pair indices to train on (Algorithm 1 as
@@ -76,37 +127,16 @@ class PreferenceLearner:
         h = self.net(images.repeat_interleave(self.E, 0))
         return h.reshape(self.P, self.E, -1)
 
-    def scores(self, images: torch.Tensor) -> torch.Tensor:
-        """r^HP: the ensemble's mean reward ``[P, n]``."""
-        return self.member_scores(images).mean(1)
-
-    def accuracy(self, p: int, left, right, prefer_left) -> float:
-        """Agreement with decisive judgements on held-out pairs of run p."""
-        l = torch.as_tensor(np.asarray(left, np.float32))
-        r = torch.as_tensor(np.asarray(right, np.float32))
-        imgs = torch.zeros(self.P, 2 * len(l), 1, 28, 28)
-        imgs[p] = torch.cat([l, r])
-        s = self.scores(imgs)[p].numpy()
-        return float(((s[:len(l)] > s[len(l):]) == np.asarray(prefer_left, bool)).mean())
-
     def state_dict(self) -> dict:
-        pairs = {}
-        for p, pr in enumerate(self.pairs):
-            n = len(pr["mu"])
-            pairs[str(p)] = {"left": torch.as_tensor(np.stack(pr["left"])) if n else torch.zeros(0, 1, 28, 28),
-                             "right": torch.as_tensor(np.stack(pr["right"])) if n else torch.zeros(0, 1, 28, 28),
-                             "mu": torch.as_tensor(pr["mu"], dtype=torch.float32)}
-        return {"net": self.net.state_dict(), "opt": self.opt.state_dict(), "pairs": pairs}
+        return {"net": self.net.state_dict(), "opt": self.opt.state_dict(), "pairs": self._pairs_state()}
 
     def load_state_dict(self, state: dict) -> None:
         self.net.load_state_dict(state["net"])
         self.opt.load_state_dict(state["opt"])
-        for p, v in state["pairs"].items():
-            self.pairs[int(p)] = {"left": list(v["left"].numpy()), "right": list(v["right"].numpy()),
-                                  "mu": v["mu"].tolist()}
+        self._load_pairs(state["pairs"])
 
 
-class DescriptorPreferenceLearner:
+class DescriptorPreferenceLearner(AnsweredPairs):
     """H as a Bradley-Terry model linear in style descriptors (ours, not the paper's CNN):
     ``H(x) = w . phi(x)`` with ``phi = [f, f^2]`` of a descriptor vector ``f(x)``, the linear
     reward over hand-designed features of active preference-based reward learning (Sadigh et
@@ -124,7 +154,7 @@ class DescriptorPreferenceLearner:
         self.P, self.E = len(seeds), int(ensemble)
         self.numerals = [int(n) for n in numerals]
         self.featurize, self.l2, self.newton_steps = featurize, float(l2), int(newton_steps)
-        self.pairs = [{"left": [], "right": [], "mu": [], "phi_l": [], "phi_r": []} for _ in range(self.P)]
+        self._init_pairs()
         self.w = None  # [P, E, 2F] weights on the standardised phi; None before the first fit
         self.scale = None  # [P, 2F] each run's phi spread over its answered images
 
@@ -132,17 +162,15 @@ class DescriptorPreferenceLearner:
         f = np.asarray(self.featurize(images, numerals), np.float64)
         return np.concatenate([f, f * f], 1)
 
-    def add(self, p: int, left, right, mu: float) -> None:
-        if mu is None or not np.isfinite(mu):
-            raise ValueError("a pair answered Neither (mu undefined) is abandoned, not added")
-        left, right = np.asarray(left, np.float32), np.asarray(right, np.float32)
-        phi = self._phi(np.stack([left, right]), np.full(2, self.numerals[p]))
-        pr = self.pairs[p]
-        pr["left"].append(left), pr["right"].append(right), pr["mu"].append(float(mu))
-        pr["phi_l"].append(phi[0]), pr["phi_r"].append(phi[1])
+    def _init_pairs(self) -> None:
+        super()._init_pairs()
+        self.phi = [{"left": [], "right": []} for _ in range(self.P)]  # phi of each answered image
 
-    def count(self, p: int) -> int:
-        return len(self.pairs[p]["mu"])
+    def add(self, p: int, left, right, mu: float) -> None:
+        super().add(p, left, right, mu)
+        phi = self._phi(np.stack([self.pairs[p]["left"][-1], self.pairs[p]["right"][-1]]),
+                        np.full(2, self.numerals[p]))
+        self.phi[p]["left"].append(phi[0]), self.phi[p]["right"].append(phi[1])
 
     def fit(self, steps: int = 0, batch: int = 0, gen: torch.Generator | None = None, only=None) -> float:
         """Newton's method on eq. 2 + L2 for every run and member; returns the accuracy of
@@ -153,15 +181,15 @@ class DescriptorPreferenceLearner:
         n_max = max(self.count(p) for p in range(self.P))
         if n_max == 0:
             return float("nan")
-        F2 = next(len(pr["phi_l"][0]) for pr in self.pairs if pr["mu"])
+        F2 = next(len(ph["left"][0]) for ph in self.phi if ph["left"])
         d = torch.zeros(self.P, n_max, F2, dtype=torch.float64)  # phi(left) - phi(right), standardised
         mu = torch.full((self.P, n_max), 0.5, dtype=torch.float64)
         valid = torch.zeros(self.P, n_max, dtype=torch.float64)
         scale = torch.ones(self.P, F2, dtype=torch.float64)
-        for p, pr in enumerate(self.pairs):
+        for p, (pr, ph) in enumerate(zip(self.pairs, self.phi)):
             n = len(pr["mu"])
             if n:
-                pl, prr = torch.as_tensor(np.stack(pr["phi_l"])), torch.as_tensor(np.stack(pr["phi_r"]))
+                pl, prr = torch.as_tensor(np.stack(ph["left"])), torch.as_tensor(np.stack(ph["right"]))
                 scale[p] = torch.cat([pl, prr]).std(0, unbiased=False).clamp_min(1e-3)
                 d[p, :n] = (pl - prr) / scale[p]
                 mu[p, :n] = torch.as_tensor(pr["mu"], dtype=torch.float64)
@@ -201,29 +229,9 @@ class DescriptorPreferenceLearner:
         phi = torch.as_tensor(self._phi(images.reshape(P * n, 1, 28, 28).numpy(), nums)).reshape(P, n, -1)
         return ((phi / self.scale[:, None]) @ self.w.transpose(1, 2)).transpose(1, 2).float()
 
-    def scores(self, images: torch.Tensor) -> torch.Tensor:
-        return self.member_scores(images).mean(1)
-
-    def accuracy(self, p: int, left, right, prefer_left) -> float:
-        l = torch.as_tensor(np.asarray(left, np.float32))
-        r = torch.as_tensor(np.asarray(right, np.float32))
-        imgs = torch.zeros(self.P, 2 * len(l), 1, 28, 28)
-        imgs[p] = torch.cat([l, r])
-        s = self.scores(imgs)[p].numpy()
-        return float(((s[:len(l)] > s[len(l):]) == np.asarray(prefer_left, bool)).mean())
-
     def state_dict(self) -> dict:
-        pairs = {}
-        for p, pr in enumerate(self.pairs):
-            n = len(pr["mu"])
-            pairs[str(p)] = {"left": torch.as_tensor(np.stack(pr["left"])) if n else torch.zeros(0, 1, 28, 28),
-                             "right": torch.as_tensor(np.stack(pr["right"])) if n else torch.zeros(0, 1, 28, 28),
-                             "mu": torch.as_tensor(pr["mu"], dtype=torch.float32)}
-        return {"w": self.w, "scale": self.scale, "pairs": pairs}
+        return {"w": self.w, "scale": self.scale, "pairs": self._pairs_state()}
 
     def load_state_dict(self, state: dict) -> None:
         self.w, self.scale = state["w"], state["scale"]
-        for p, v in state["pairs"].items():
-            self.pairs[int(p)] = {"left": [], "right": [], "mu": [], "phi_l": [], "phi_r": []}
-            for left, right, mu in zip(v["left"].numpy(), v["right"].numpy(), v["mu"].tolist()):
-                self.add(int(p), left, right, mu)
+        self._load_pairs(state["pairs"])
