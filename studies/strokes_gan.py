@@ -22,7 +22,6 @@ final samples next to real ones), ``fid.png``.
 """
 from __future__ import annotations
 
-import argparse
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -30,13 +29,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from hitl.config import ConfigError, add_dataclass_args
+from hitl.config import ConfigError
 from hitl.strokes_gan import BASELINES, GanHyper, StrokeGAN
 from sim.strokes import StrokeTypeError
 from sim.writers import WRITERS, make_writer
-from studies.strokes_report import (KVG_CREDIT, StrokeBench, direction_fraction, dump_json, load_config,
+from studies.strokes_report import (KVG_CREDIT, StrokeBench, cli, direction_fraction, dump_json,
                                     parse_types, prepare, save_discriminator_curves, save_fid_curves,
-                                    save_panels, stage_points, stages, summary_markdown, type_seed,
+                                    save_panels, stage_points, stages, summary_markdown, train_types, type_seed,
                                     write_tables)
 
 # section III-B: "8,000 for the short left-falling stroke, 5,000 for the horizontal stroke,
@@ -239,39 +238,20 @@ def run_study(cfg: StrokesGanConfig) -> dict:
     bench = prepare(cfg.per_type, seed=cfg.data_seed, judge_seed=cfg.judge_seed, progress=cfg.progress)
     bench.check_eval_size(cfg.n_eval)
     writer, write = make_write(cfg)
-    bar = None
-    if cfg.progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=sum(cfg.epochs_for(n) for n in cfg.type_list), desc="paper 001 GAN", unit="epoch")
-    try:
-        results = []
-        for name in cfg.type_list:
-            if bar is not None:
-                bar.set_postfix_str(name)
-            results.append(train_type(cfg, bench, name, write, bar))
-    finally:
-        if bar is not None:
-            bar.close()
-        writer.close()
+    results = train_types(cfg.type_list, lambda name, bar: train_type(cfg, bench, name, write, bar),
+                          sum(cfg.epochs_for(n) for n in cfg.type_list), "paper 001 GAN", cfg.progress,
+                          writer.close)
     return report(cfg, bench, results, time.time() - t0)
 
 
+def _summary_lines(f: dict) -> list[str]:
+    return [f"  {s['stroke_type']:26s} FID {s['fid_untrained']:8.1f} -> {s['fid_final']:7.1f} "
+            f"(real {s['fid_real_vs_real']:5.1f})  accuracy {s['accuracy_final']:.2f}" for s in f["summary"]] + \
+        [f"  mean accuracy of final strokes {f['mean_accuracy_final']:.3f}"]
+
+
 def main(argv=None):
-    ap = argparse.ArgumentParser(prog="python -m studies.strokes_gan", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--config", help="TOML/JSON file (top-level keys or a [strokes_gan] table)")
-    add_dataclass_args(ap, StrokesGanConfig)
-    args = ap.parse_args(argv)
-    try:
-        cfg = load_config(StrokesGanConfig, args, "strokes_gan")
-        f = run_study(cfg)
-    except ConfigError as exc:
-        ap.error(str(exc))
-    print(f"report: {Path(cfg.out) / 'report.md'}  ({f['wall_seconds']:.0f} s)")
-    for s in f["summary"]:
-        print(f"  {s['stroke_type']:26s} FID {s['fid_untrained']:8.1f} -> {s['fid_final']:7.1f} "
-              f"(real {s['fid_real_vs_real']:5.1f})  accuracy {s['accuracy_final']:.2f}")
-    print(f"  mean accuracy of final strokes {f['mean_accuracy_final']:.3f}")
+    cli(argv, "python -m studies.strokes_gan", __doc__, StrokesGanConfig, "strokes_gan", run_study, _summary_lines)
 
 
 if __name__ == "__main__":

@@ -28,7 +28,6 @@ early / middle / final stage), ``stages.png``, ``discriminator.png`` (Fig. 7),
 """
 from __future__ import annotations
 
-import argparse
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -36,13 +35,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from hitl.config import ConfigError, add_dataclass_args
+from hitl.config import ConfigError
 from hitl.strokes_lstm import BASELINES, LstmHyper, StrokeLSTMGAN
 from sim.strokes import STROKE_NAMES, LoopCamera, StrokeTypeError, stroke_type
 from sim.writers import WRITERS, make_writer
-from studies.strokes_report import (KVG_CREDIT, StrokeBench, direction_fraction, dump_json, load_config,
+from studies.strokes_report import (KVG_CREDIT, StrokeBench, cli, direction_fraction, dump_json,
                                     pad_columns, parse_types, prepare, save_discriminator_curves, save_fid_curves,
-                                    save_panels, stage_points, stages, summary_markdown, type_seed,
+                                    save_panels, stage_points, stages, summary_markdown, train_types, type_seed,
                                     write_tables)
 
 DEFAULT_LOOPS = ("horizontal:2,short_left_falling:2,right_falling:2,"
@@ -295,40 +294,20 @@ def run_study(cfg: StrokesLstmConfig) -> dict:
     bench = prepare(cfg.per_type, seed=cfg.data_seed, judge_seed=cfg.judge_seed, progress=cfg.progress)
     bench.check_eval_size(cfg.n_eval)
     robot = make_robot(cfg.writer, cfg.arm)
-    bar = None
-    if cfg.progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=cfg.epochs * len(cfg.type_list), desc="paper 002 LSTM", unit="epoch")
-    try:
-        results = []
-        for name in cfg.type_list:
-            if bar is not None:
-                bar.set_postfix_str(name)
-            results.append(train_type(cfg, bench, name, robot, bar))
-    finally:
-        if bar is not None:
-            bar.close()
-        robot.close()
+    results = train_types(cfg.type_list, lambda name, bar: train_type(cfg, bench, name, robot, bar),
+                          cfg.epochs * len(cfg.type_list), "paper 002 LSTM", cfg.progress, robot.close)
     return report(cfg, bench, results, time.time() - t0)
 
 
+def _summary_lines(f: dict) -> list[str]:
+    return [f"  {s['stroke_type']:26s} k={s['loops_k']} FID {s['fid_untrained']:8.1f} -> {s['fid_final']:7.1f} "
+            f"(real {s['fid_real_vs_real']:5.1f})  accuracy {s['accuracy_final']:.2f}  "
+            f"human direction {s['human_direction_final']:.2f}" for s in f["summary"]] + \
+        [f"  mean accuracy {f['mean_accuracy_final']:.3f}, mean human direction {f['mean_human_direction_final']:.3f}"]
+
+
 def main(argv=None):
-    ap = argparse.ArgumentParser(prog="python -m studies.strokes_lstm", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--config", help="TOML/JSON file (top-level keys or a [strokes_lstm] table)")
-    add_dataclass_args(ap, StrokesLstmConfig)
-    args = ap.parse_args(argv)
-    try:
-        cfg = load_config(StrokesLstmConfig, args, "strokes_lstm")
-        f = run_study(cfg)
-    except ConfigError as exc:
-        ap.error(str(exc))
-    print(f"report: {Path(cfg.out) / 'report.md'}  ({f['wall_seconds']:.0f} s)")
-    for s in f["summary"]:
-        print(f"  {s['stroke_type']:26s} k={s['loops_k']} FID {s['fid_untrained']:8.1f} -> {s['fid_final']:7.1f} "
-              f"(real {s['fid_real_vs_real']:5.1f})  accuracy {s['accuracy_final']:.2f}  "
-              f"human direction {s['human_direction_final']:.2f}")
-    print(f"  mean accuracy {f['mean_accuracy_final']:.3f}, mean human direction {f['mean_human_direction_final']:.3f}")
+    cli(argv, "python -m studies.strokes_lstm", __doc__, StrokesLstmConfig, "strokes_lstm", run_study, _summary_lines)
 
 
 if __name__ == "__main__":

@@ -12,9 +12,12 @@
   only in words (section 3.2, "some stroke's writing sequence was in accordance with human
   writing habits").
 * figures (training stages, discriminator output, final samples, FID curves) and tables.
+* :func:`train_types` and :func:`cli`: the loop over stroke types with its progress bar, and the
+  command line, of both studies.
 """
 from __future__ import annotations
 
+import argparse
 import json
 import zlib
 from dataclasses import dataclass, fields
@@ -282,3 +285,45 @@ def summary_markdown(summary: list[dict], digits: int = 2) -> str:
 def dump_json(path: Path, obj) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(obj, indent=1, default=lambda o: o.tolist() if hasattr(o, "tolist") else float(o)))
+
+
+def train_types(types, train_one, total_epochs: int, desc: str, progress: bool, close) -> list[dict]:
+    """``train_one(name, bar)`` for every stroke type in order under one progress bar (epochs);
+    ``close()`` (the writer) runs whatever happens."""
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=total_epochs, desc=desc, unit="epoch")
+    try:
+        results = []
+        for name in types:
+            if bar is not None:
+                bar.set_postfix_str(name)
+            results.append(train_one(name, bar))
+        return results
+    finally:
+        if bar is not None:
+            bar.close()
+        close()
+
+
+def cli(argv, prog: str, doc: str, cls, section: str, run_study, summary_lines) -> dict:
+    """The strokes studies' command line: ``--config`` (top-level keys or a ``[section]`` table)
+    and every field of ``cls``; bad values end in the parser's error naming them.  Prints where
+    the report is and ``summary_lines(findings)``."""
+    ap = argparse.ArgumentParser(prog=prog, description=doc.split("\n\n")[0])
+    ap.add_argument("--config", help=f"TOML/JSON file (top-level keys or a [{section}] table)")
+    from hitl.config import add_dataclass_args
+
+    add_dataclass_args(ap, cls)
+    args = ap.parse_args(argv)
+    try:
+        cfg = load_config(cls, args, section)
+        f = run_study(cfg)
+    except ConfigError as exc:
+        ap.error(str(exc))
+    print(f"report: {Path(cfg.out) / 'report.md'}  ({f['wall_seconds']:.0f} s)")
+    for line in summary_lines(f):
+        print(line)
+    return f

@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, replace
@@ -32,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hitl.config import ConfigError, HitlConfig, add_dataclass_args, from_mapping, load_file, resolve
+from hitl.config import ConfigError, HitlConfig, add_dataclass_args, resolve
 from hitl.train import RunSpec
 
 GRADES = ("Poor", "Fair", "Good")
@@ -340,7 +339,7 @@ def evaluate_and_report(study: StudyConfig, cfg: HitlConfig, users, images: dict
     from oracles import survey
     from sim.datasets import load_digits
     from studies.divergence import fid_matrix, permutation_test
-    from studies.metrics import FeatureExtractor, feature_stats, fid, frechet_distance, kid
+    from studies.metrics import FeatureExtractor, feature_stats, frechet_distance, kid
     from studies.report import markdown_table, save_curves, save_grid_figure, save_heatmap, write_csv
 
     data = load_digits()
@@ -477,7 +476,7 @@ def evaluate_and_report(study: StudyConfig, cfg: HitlConfig, users, images: dict
     }
     json.dump(findings, open(out / "findings.json", "w"), indent=1, default=float)
 
-    lines = [f"# Ten-user study (paper 000, section IV)", "",
+    lines = ["# Ten-user study (paper 000, section IV)", "",
              f"Users: {', '.join(names)}; numerals {nums}; seeds {seeds}; writer `{study.writer}`; "
              f"T={cfg.T}, H={cfg.H}, S={cfg.S}, K={cfg.K}, N={cfg.N}; {cfg.queries_per_run} answers per user and "
              f"numeral; FID on {n} samples per set against {n} MNIST digits (features of a digit classifier, "

@@ -1,4 +1,5 @@
 """Paper 001's GAN calligraphy robot: networks, sampling, policy gradient, reduced training."""
+import argparse
 import json
 
 import numpy as np
@@ -10,7 +11,7 @@ from hitl.strokes_gan import GanHyper, StrokeDiscriminator, StrokeGAN, StrokeGen
     widths_to_pressure
 from sim.writers import FastWriter
 from studies import strokes_gan as study
-from studies.strokes_report import prepare
+from studies.strokes_report import load_config, prepare
 
 
 @pytest.fixture(scope="module")
@@ -102,9 +103,9 @@ def test_config_file_and_command_line_override_defaults(tmp_path):
     cfgfile = tmp_path / "gan.toml"
     cfgfile.write_text('[strokes_gan]\nepoch_scale = 0.5\nlr_g = 0.001\ntypes = "horizontal"\n')
     fields = study.StrokesGanConfig.__dataclass_fields__
-    args = study.argparse.Namespace(config=str(cfgfile), **{f: None for f in fields})
+    args = argparse.Namespace(config=str(cfgfile), **{f: None for f in fields})
     args.lr_g = "0.002"
-    cfg = study.load_config(study.StrokesGanConfig, args, "strokes_gan")
+    cfg = load_config(study.StrokesGanConfig, args, "strokes_gan")
     assert cfg.epoch_scale == 0.5 and cfg.lr_g == 0.002 and cfg.type_list == ("horizontal",)
     assert cfg.epochs_for("horizontal") == 2500  # half the paper's 5,000 (section III-B)
     default = study.StrokesGanConfig()
