@@ -34,8 +34,8 @@ from hitl.strokes_gan import BASELINES, GanHyper, StrokeGAN
 from sim.strokes import StrokeTypeError
 from sim.writers import WRITERS, make_writer
 from studies.strokes_report import (KVG_CREDIT, StrokeBench, cli, direction_fraction, dump_json,
-                                    parse_types, prepare, save_discriminator_curves, save_fid_curves,
-                                    save_panels, stage_points, stages, summary_markdown, train_types, type_seed,
+                                    parse_types, save_discriminator_curves, save_fid_curves,
+                                    save_panels, stage_points, stages, start_study, summary_markdown, train_types, type_seed,
                                     write_tables)
 
 # section III-B: "8,000 for the short left-falling stroke, 5,000 for the horizontal stroke,
@@ -230,13 +230,8 @@ def report(cfg: StrokesGanConfig, bench: StrokeBench, results: list[dict], wall:
 
 
 def run_study(cfg: StrokesGanConfig) -> dict:
-    torch.set_num_threads(cfg.threads)
     t0 = time.time()
-    out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
-    dump_json(out / "config.json", cfg.settings())
-    bench = prepare(cfg.per_type, seed=cfg.data_seed, judge_seed=cfg.judge_seed, progress=cfg.progress)
-    bench.check_eval_size(cfg.n_eval)
+    bench = start_study(cfg)
     writer, write = make_write(cfg)
     results = train_types(cfg.type_list, lambda name, bar: train_type(cfg, bench, name, write, bar),
                           sum(cfg.epochs_for(n) for n in cfg.type_list), "paper 001 GAN", cfg.progress,

@@ -40,8 +40,8 @@ from hitl.strokes_lstm import BASELINES, LstmHyper, StrokeLSTMGAN
 from sim.strokes import STROKE_NAMES, LoopCamera, StrokeTypeError, stroke_type
 from sim.writers import WRITERS, make_writer
 from studies.strokes_report import (KVG_CREDIT, StrokeBench, cli, direction_fraction, dump_json,
-                                    pad_columns, parse_types, prepare, save_discriminator_curves, save_fid_curves,
-                                    save_panels, stage_points, stages, summary_markdown, train_types, type_seed,
+                                    pad_columns, parse_types, save_discriminator_curves, save_fid_curves,
+                                    save_panels, stage_points, stages, start_study, summary_markdown, train_types, type_seed,
                                     write_tables)
 
 DEFAULT_LOOPS = ("horizontal:2,short_left_falling:2,right_falling:2,"
@@ -286,13 +286,8 @@ def report(cfg: StrokesLstmConfig, bench: StrokeBench, results: list[dict], wall
 
 
 def run_study(cfg: StrokesLstmConfig) -> dict:
-    torch.set_num_threads(cfg.threads)
     t0 = time.time()
-    out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
-    dump_json(out / "config.json", cfg.settings())
-    bench = prepare(cfg.per_type, seed=cfg.data_seed, judge_seed=cfg.judge_seed, progress=cfg.progress)
-    bench.check_eval_size(cfg.n_eval)
+    bench = start_study(cfg)
     robot = make_robot(cfg.writer, cfg.arm)
     results = train_types(cfg.type_list, lambda name, bar: train_type(cfg, bench, name, robot, bar),
                           cfg.epochs * len(cfg.type_list), "paper 002 LSTM", cfg.progress, robot.close)

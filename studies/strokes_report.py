@@ -327,3 +327,17 @@ def cli(argv, prog: str, doc: str, cls, section: str, run_study, summary_lines) 
     for line in summary_lines(f):
         print(line)
     return f
+
+
+def start_study(cfg) -> StrokeBench:
+    """What both studies do first: their thread count, the output folder with ``config.json``,
+    and the bench of real strokes and the judge (checked against ``n_eval``)."""
+    import torch
+
+    torch.set_num_threads(cfg.threads)
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    dump_json(out / "config.json", cfg.settings())
+    bench = prepare(cfg.per_type, seed=cfg.data_seed, judge_seed=cfg.judge_seed, progress=cfg.progress)
+    bench.check_eval_size(cfg.n_eval)
+    return bench
