@@ -11,6 +11,7 @@ from hitl.strokes_gan import GanHyper, StrokeDiscriminator, StrokeGAN, StrokeGen
     widths_to_pressure
 from sim.writers import FastWriter
 from studies import strokes_gan as study
+from studies import strokes_report
 from studies.strokes_report import load_config, prepare
 
 
@@ -139,7 +140,7 @@ def test_training_writes_strokes_of_the_target_type_and_fid_falls(bench, name):
 
 
 def test_study_runs_end_to_end_and_writes_its_report(bench, tmp_path, monkeypatch):
-    monkeypatch.setattr(study, "prepare", lambda *a, **k: bench)
+    monkeypatch.setattr(strokes_report, "prepare", lambda *a, **k: bench)  # start_study reuses the bench
     cfg = study.StrokesGanConfig(types="horizontal,right_falling", epochs=8, checkpoints=2, n_eval=30,
                                  out=str(tmp_path), progress=False)
     f = study.run_study(cfg)

@@ -8,6 +8,7 @@ import torch
 from hitl.strokes_lstm import CnnDiscriminator, LstmHyper, StrokeLSTMGAN, gaussian_log_prob
 from sim.strokes import LoopCamera
 from studies import strokes_lstm as study
+from studies import strokes_report
 from studies.strokes_report import direction_fraction, human_direction, prepare
 
 
@@ -171,7 +172,7 @@ def test_the_3dof_arm_writes_in_the_loop(bench):
 
 
 def test_study_runs_end_to_end_and_writes_its_report(bench, tmp_path, monkeypatch):
-    monkeypatch.setattr(study, "prepare", lambda *a, **k: bench)
+    monkeypatch.setattr(strokes_report, "prepare", lambda *a, **k: bench)  # start_study reuses the bench
     cfg = study.StrokesLstmConfig(types="short_left_falling,long_left_falling", epochs=6, checkpoints=2, n_eval=30,
                                   out=str(tmp_path), progress=False)
     f = study.run_study(cfg)
