@@ -12,6 +12,8 @@ ensemble of E members, and the pairs answered so far.
 """
 from __future__ import annotations
 
+import hashlib
+
 import numpy as np
 import torch
 from tensordict import TensorDict
@@ -157,6 +159,7 @@ class DescriptorPreferenceLearner(AnsweredPairs):
         self._init_pairs()
         self.w = None  # [P, E, 2F] weights on the standardised phi; None before the first fit
         self.scale = None  # [P, 2F] each run's phi spread over its answered images
+        self._last_phi = (None, None)  # (digest of the images, their phi) of the last scoring
 
     def _phi(self, images: np.ndarray, numerals: np.ndarray) -> np.ndarray:
         f = np.asarray(self.featurize(images, numerals), np.float64)
@@ -225,8 +228,13 @@ class DescriptorPreferenceLearner(AnsweredPairs):
         P, n = images.shape[:2]
         if self.w is None:
             return torch.zeros(P, self.E, n)
-        nums = np.repeat(self.numerals, n)
-        phi = torch.as_tensor(self._phi(images.reshape(P * n, 1, 28, 28).numpy(), nums)).reshape(P, n, -1)
+        x = np.ascontiguousarray(images.reshape(P * n, 1, 28, 28).numpy())
+        # a preference round scores the same writing twice (pair selection, then the reward):
+        # its descriptors are measured once
+        key = hashlib.blake2b(x.tobytes(), digest_size=16).digest()
+        if self._last_phi[0] != key:
+            self._last_phi = (key, self._phi(x, np.repeat(self.numerals, n)))
+        phi = torch.as_tensor(self._last_phi[1]).reshape(P, n, -1)
         return ((phi / self.scale[:, None]) @ self.w.transpose(1, 2)).transpose(1, 2).float()
 
     def state_dict(self) -> dict:

@@ -101,10 +101,6 @@ class Algorithm2:
         # preference runs' images [P, n, 1, 28, 28] to rewards [P, n] (e.g. an upper-bound
         # ablation with the users' true utilities; H still learns from the answers)
         self.reward_model = reward_model
-        # H itself: by default the paper's CNN (an ensemble of cfg.ensemble); a factory
-        # ``preference_model(seeds, specs)`` of the preference runs may put another model with
-        # PreferenceLearner's interface in its place (e.g. DescriptorPreferenceLearner)
-        self.preference_model = preference_model
         self.specs = list(specs)
         if not self.specs:
             raise ValueError("no runs to train")
@@ -131,7 +127,10 @@ class Algorithm2:
         seeds = [stream_seed(s.seed, s.numeral) for s in self.specs]
         self.G = Generator(seeds, cfg.z_dim, cfg.N_p)
         self.D = ConvCritic(seeds, "D")
-        # H and its answered pairs (Algorithm 1's data set D and M, accumulated per run)
+        # H and its answered pairs (Algorithm 1's data set D and M, accumulated per run): by
+        # default the paper's CNN (an ensemble of cfg.ensemble); a factory
+        # ``preference_model(seeds, specs)`` of the preference runs may put another model with
+        # the AnsweredPairs interface in its place (e.g. DescriptorPreferenceLearner)
         self.pref = None
         if self.pref_idx:
             pseeds, pspecs = [seeds[r] for r in self.pref_idx], [self.specs[r] for r in self.pref_idx]

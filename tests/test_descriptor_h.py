@@ -118,3 +118,24 @@ def test_algorithm2_trains_resumes_and_selects_with_a_descriptor_h(tmp_path):
     assert preference_model("cnn", 3) is None
     with pytest.raises(Exception, match="h_model"):
         StudyConfig(h_model="transformer")
+
+
+def test_the_same_writing_is_measured_once_for_selection_and_reward():
+    calls = []
+
+    def counting(images, numerals):
+        calls.append(len(images))
+        return ink(images, numerals)
+
+    rng = np.random.default_rng(3)
+    learner = DescriptorPreferenceLearner([1], [3], counting, ensemble=2)
+    for a, b, m in zip(*answered(rng, 20, lambda x: ink(x, None)[:, 0])):
+        learner.add(0, a, b, m)
+    learner.fit()
+    imgs = torch.as_tensor(blobs(rng, 16))[None]
+    calls.clear()
+    first = learner.member_scores(imgs)
+    again = learner.scores(imgs)
+    assert calls == [16] and torch.equal(first.mean(1), again)
+    learner.scores(imgs + 0.01)  # other writing is measured anew
+    assert calls == [16, 16]
