@@ -201,10 +201,8 @@ class DescriptorPreferenceLearner(AnsweredPairs):
         counts = valid[:, None].repeat(1, self.E, 1)
         for p in range(self.P):
             n = self.count(p)
-            for e in range(1, self.E):
-                if n:
-                    idx = torch.randint(n, (n,), generator=gen)
-                    counts[p, e, :n] = torch.bincount(idx, minlength=n).double()
+            for e in range(1, self.E if n else 1):
+                counts[p, e, :n] = torch.bincount(torch.randint(n, (n,), generator=gen), minlength=n).double()
         w = torch.zeros(self.P, self.E, F2, dtype=torch.float64)
         dd = d[:, None].expand(-1, self.E, -1, -1)  # [P, E, n, F2]
         m = counts.sum(-1).clamp_min(1.0)[..., None]  # answers per member

@@ -29,10 +29,14 @@ def fid_matrix(features: list[np.ndarray]) -> np.ndarray:
 
 
 def ratio(m: np.ndarray, labels: np.ndarray) -> tuple[float, float, float]:
-    """(mean inter-label FID, mean intra-label FID, their ratio) over the off-diagonal pairs."""
+    """(mean inter-label FID, mean intra-label FID, their ratio) over the off-diagonal pairs.
+    With no two sets of one label (one seed) the intra-label FID and the ratio are NaN."""
     same = labels[:, None] == labels[None, :]
     off = ~np.eye(len(labels), dtype=bool)
-    inter, intra = m[off & ~same].mean(), m[off & same].mean()
+    inter = m[off & ~same].mean() if (off & ~same).any() else np.nan
+    if not (off & same).any():
+        return float(inter), float("nan"), float("nan")
+    intra = m[off & same].mean()
     return float(inter), float(intra), float(inter / intra) if intra > 0 else float("inf")
 
 

@@ -33,9 +33,9 @@ from hitl.config import ConfigError
 from hitl.strokes_gan import BASELINES, GanHyper, StrokeGAN
 from sim.strokes import StrokeTypeError
 from sim.writers import WRITERS, make_writer
-from studies.strokes_report import (KVG_CREDIT, StrokeBench, cli, direction_fraction, dump_json,
-                                    parse_types, save_discriminator_curves, save_fid_curves,
-                                    save_panels, stage_points, stages, start_study, summary_markdown, train_types, type_seed,
+from studies.strokes_report import (KVG_CREDIT, StrokeBench, cli, direction_fraction, dump_json, parse_types,
+                                    save_discriminator_curves, save_fid_curves, save_panels, stage_points,
+                                    stages, start_study, summary_markdown, train_types, type_seed,
                                     write_tables)
 
 # section III-B: "8,000 for the short left-falling stroke, 5,000 for the horizontal stroke,

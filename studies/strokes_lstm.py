@@ -39,10 +39,10 @@ from hitl.config import ConfigError
 from hitl.strokes_lstm import BASELINES, LstmHyper, StrokeLSTMGAN
 from sim.strokes import STROKE_NAMES, LoopCamera, StrokeTypeError, stroke_type
 from sim.writers import WRITERS, make_writer
-from studies.strokes_report import (KVG_CREDIT, StrokeBench, cli, direction_fraction, dump_json,
-                                    pad_columns, parse_types, save_discriminator_curves, save_fid_curves,
-                                    save_panels, stage_points, stages, start_study, summary_markdown, train_types, type_seed,
-                                    write_tables)
+from studies.strokes_report import (KVG_CREDIT, StrokeBench, cli, direction_fraction, dump_json, pad_columns,
+                                    parse_types, save_discriminator_curves, save_fid_curves, save_panels,
+                                    stage_points, stages, start_study, summary_markdown, train_types,
+                                    type_seed, write_tables)
 
 DEFAULT_LOOPS = ("horizontal:2,short_left_falling:2,right_falling:2,"
                  "horizontal_left_falling:5,long_left_falling:5,vertical_turn_right_hook:5")

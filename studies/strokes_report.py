@@ -12,8 +12,8 @@
   only in words (section 3.2, "some stroke's writing sequence was in accordance with human
   writing habits").
 * figures (training stages, discriminator output, final samples, FID curves) and tables.
-* :func:`train_types` and :func:`cli`: the loop over stroke types with its progress bar, and the
-  command line, of both studies.
+* :func:`start_study`, :func:`train_types` and :func:`cli`: the set-up, the loop over stroke
+  types with its progress bar, and the command line, of both studies.
 """
 from __future__ import annotations
 
@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hitl.config import ConfigError, from_mapping, load_file
+from hitl.config import ConfigError, add_dataclass_args, from_mapping, load_file
 from sim.classifier import GlyphClassifier, cached_classifier
 from sim.strokes import STROKE_NAMES, StrokeSet, load_strokes, normalise_centreline, resolve_types
 from sim.trajectory import clip_to_bounds
@@ -314,8 +314,6 @@ def cli(argv, prog: str, doc: str, cls, section: str, run_study, summary_lines) 
     the report is and ``summary_lines(findings)``."""
     ap = argparse.ArgumentParser(prog=prog, description=doc.split("\n\n")[0])
     ap.add_argument("--config", help=f"TOML/JSON file (top-level keys or a [{section}] table)")
-    from hitl.config import add_dataclass_args
-
     add_dataclass_args(ap, cls)
     args = ap.parse_args(argv)
     try:

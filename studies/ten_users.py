@@ -35,8 +35,6 @@ from hitl.config import ConfigError, HitlConfig, add_dataclass_args, resolve
 from hitl.train import RunSpec
 
 GRADES = ("Poor", "Fair", "Good")
-
-
 H_MODELS = ("cnn", "descriptors")
 
 
@@ -429,11 +427,7 @@ def evaluate_and_report(study: StudyConfig, cfg: HitlConfig, users, images: dict
     for d, m in zip(nums, mats):
         from studies.divergence import ratio
 
-        if len(seeds) > 1 and len(names) > 1:
-            inter, intra, r = ratio(m, labels)
-        else:  # one seed: the inter-user FID is defined, the intra-user noise is not
-            inter = float(m[labels[:, None] != labels[None, :]].mean()) if len(names) > 1 else np.nan
-            intra = r = np.nan
+        inter, intra, r = ratio(m, labels)  # one seed: intra and ratio NaN; one user: inter NaN
         per_num_rows.append([d, inter, intra, r])
     write_csv(out / "divergence_by_numeral.csv", ["numeral", "inter-user FID", "intra-user FID", "ratio"], per_num_rows)
     figs = {}
@@ -456,8 +450,11 @@ def evaluate_and_report(study: StudyConfig, cfg: HitlConfig, users, images: dict
     h_curve = [c["h_accuracy"] for c in curves if c["h_accuracy"]]
     if h_curve:
         xs = [x for x, _ in h_curve[0]]
+        ys = np.array([[y for _, y in c] for c in h_curve], np.float64)
+        seen = np.isfinite(ys).sum(0)  # a round where no group had a decisive answer stays NaN
+        mean_acc = np.where(seen > 0, np.nansum(ys, 0) / np.maximum(seen, 1), np.nan)
         save_curves(out / "preference_curve.png", {"H training accuracy (mean over groups)": (
-            xs, np.nanmean([[y for _, y in c] for c in h_curve], 0))}, "Preference network during training",
+            xs, mean_acc)}, "Preference network during training",
             "iteration i", "accuracy on the minibatch")
     if eff:
         save_curves(out / "query_efficiency.png", {"random pairs (paper)": (eff["answers"], eff["random"]),

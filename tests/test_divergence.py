@@ -24,3 +24,11 @@ def test_fid_matrix_demands_equal_counts_and_two_seeds():
         fid_matrix([np.zeros((10, 2)), np.zeros((12, 2))])
     with pytest.raises(ValueError, match="two sets"):
         permutation_test([np.zeros((3, 3))], np.array([0, 0, 1]))
+
+
+def test_ratio_with_one_set_per_label_has_no_intra_distance():
+    """One seed: every set has its own label, so the inter-label FID is the mean off-diagonal
+    entry and the intra-label FID (and the ratio) are undefined, NaN, not infinite."""
+    m = np.array([[0.0, 2.0, 4.0], [2.0, 0.0, 6.0], [4.0, 6.0, 0.0]])
+    inter, intra, r = ratio(m, np.array([0, 1, 2]))
+    assert inter == pytest.approx(4.0) and np.isnan(intra) and np.isnan(r)
