@@ -415,7 +415,8 @@ def _samples_png(algo, path: Path, n: int = 16) -> Path:
 
 
 def main(argv=None) -> int:
-    from hitl.config import ConfigError, HitlConfig, add_dataclass_args, resolve
+    from hitl.config import HitlConfig
+    from sim.config import ConfigError, add_dataclass_args, resolve
 
     ap = argparse.ArgumentParser(
         prog="python -m hitl.ask",

@@ -31,8 +31,9 @@ import numpy as np
 import torch
 from torchrl.collectors import Collector
 
-from hitl.config import ConfigError, HitlConfig
-from hitl.networks import stream_seed
+from hitl.config import HitlConfig
+from sim.config import ConfigError
+from sim.seeding import stream_seed
 from hitl.train import Algorithm2, make_policy
 from sim.env import WritingEnv
 

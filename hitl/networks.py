@@ -65,14 +65,6 @@ class RunConv2d(nn.Module):
         self.bias = nn.Parameter(torch.cat(bs))
 
 
-def stream_seed(*parts) -> int:
-    """A stable 63-bit seed from any parts (crc32 chain; never Python's salted hash)."""
-    h = 0
-    for p in parts:
-        h = zlib.crc32(str(p).encode(), h) ^ (h << 7 & 0xFFFFFFFF)
-    return (h * 2654435761 + 97) % (2**63 - 1)
-
-
 def run_generators(seeds, tag: str):
     """One torch.Generator per run, derived from the run's seed and the network's role."""
     return [torch.Generator().manual_seed((int(s) * 1000003 + zlib.crc32(tag.encode())) % (2**63 - 1)) for s in seeds]

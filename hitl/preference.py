@@ -19,7 +19,8 @@ import torch
 from tensordict import TensorDict
 
 from hitl.losses import PreferenceLoss
-from hitl.networks import ConvCritic, stream_seed
+from hitl.networks import ConvCritic
+from sim.seeding import stream_seed
 
 
 class AnsweredPairs:

@@ -37,7 +37,8 @@ from hitl.config import HitlConfig
 from hitl.feedback import FeedbackSource, Query, answer_all
 from hitl.log import ComparisonLog, LoggedSource, quantize
 from hitl.losses import DiscriminatorLoss, GeneratorLoss, alpha_schedule, combined_reward, knn_entropy_reward
-from hitl.networks import ConvCritic, Generator, stream_seed
+from hitl.networks import ConvCritic, Generator
+from sim.seeding import stream_seed
 from hitl.preference import PreferenceLearner
 from hitl.selection import active_pairs, random_pairs
 from sim.datasets import DigitData, load_digits

@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from hitl.config import ConfigError
+from sim.config import ConfigError
 from hitl.strokes_gan import BASELINES, GanHyper, StrokeGAN
 from sim.strokes import StrokeTypeError
 from sim.writers import WRITERS, make_writer

@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from hitl.config import ConfigError
+from sim.config import ConfigError
 from hitl.strokes_lstm import BASELINES, LstmHyper, StrokeLSTMGAN
 from sim.strokes import STROKE_NAMES, LoopCamera, StrokeTypeError, stroke_type
 from sim.writers import WRITERS, make_writer

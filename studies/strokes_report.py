@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hitl.config import ConfigError, add_dataclass_args, from_mapping, load_file
+from sim.config import ConfigError, add_dataclass_args, from_mapping, load_file
 from sim.classifier import GlyphClassifier, cached_classifier
 from sim.strokes import STROKE_NAMES, StrokeSet, load_strokes, normalise_centreline, resolve_types
 from sim.trajectory import clip_to_bounds

@@ -31,7 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
-from hitl.config import ConfigError, HitlConfig, add_dataclass_args, resolve
+from hitl.config import HitlConfig
+from sim.config import ConfigError, add_dataclass_args, resolve
 from hitl.train import RunSpec
 
 GRADES = ("Poor", "Fair", "Good")
@@ -277,7 +278,7 @@ def query_efficiency(study: StudyConfig, cfg: HitlConfig, users, pools: dict, ou
     import torch
 
     from hitl.feedback import Query, answer_all
-    from hitl.networks import stream_seed
+    from sim.seeding import stream_seed
     from hitl.preference import PreferenceLearner
     from hitl.selection import active_pairs, random_pairs
 

@@ -6,7 +6,8 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from hitl.config import ConfigError, HitlConfig, from_mapping
+from hitl.config import HitlConfig
+from sim.config import ConfigError, from_mapping
 from hitl.feedback import Answer
 from hitl.losses import (DiscriminatorLoss, GeneratorLoss, PreferenceLoss, alpha_schedule, bradley_terry_prob,
                          knn_entropy_reward,

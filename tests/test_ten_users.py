@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 import torch
 
-from hitl.config import ConfigError, HitlConfig
+from hitl.config import HitlConfig
+from sim.config import ConfigError
 from hitl.train import RunSpec
 from oracles import load_panel
 from studies.ten_users import StudyConfig, run_study, true_utility_reward
