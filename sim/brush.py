@@ -120,7 +120,7 @@ def _stamp_segment(img, ax, ay, ra, bx, by, rb, touched):
 
 
 @numba.njit(cache=True, nogil=True)
-def _render_path(path, img, r0, r1, s, margin, touched):
+def render_path(path, img, r0, r1, s, margin, touched):
     m = path.shape[0]
     if m == 1:
         if path[0, 2] > 0:
@@ -159,4 +159,4 @@ def _render_path(path, img, r0, r1, s, margin, touched):
 def _render_batch(paths, out, r0, r1, s, margin):
     touched = np.empty(4, dtype=np.int64)
     for b in range(paths.shape[0]):
-        _render_path(paths[b], out[b], r0, r1, s, margin, touched)
+        render_path(paths[b], out[b], r0, r1, s, margin, touched)

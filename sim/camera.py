@@ -9,7 +9,7 @@ averaging (a separable box filter, so no aliasing when shrinking), and place it 
 MNIST puts the centre of mass at pixel (14, 14) in index coordinates; the shipped 5,000 digits
 measure (13.99, 14.00).  Area averaging preserves the centre of mass, so it is computed on the
 board and mapped: one resampling pass, no second translation.  Both writers, fast and arm, go
-through this one kernel (``_w_core``).
+through this one kernel (``w_core``).
 """
 from __future__ import annotations
 
@@ -83,7 +83,7 @@ def _box_weights(lo, inv_s, n, first, last, start, w):
 
 
 @numba.njit(cache=True, nogil=True)
-def _w_core(ink, out, threshold, floor, box, com_target, y_lo, y_hi, x_lo, x_hi):
+def w_core(ink, out, threshold, floor, box, com_target, y_lo, y_hi, x_lo, x_hi):
     """W(.) on an ink image (white ink on black, any resolution) -> ``out`` (size x size).
     Only rows y_lo..y_hi and columns x_lo..x_hi hold ink (the whole image for a camera
     capture).  ``ink`` is cleaned in place (values below ``floor`` set to 0).  Returns False
@@ -177,7 +177,7 @@ def _w_captures(caps, out, empty, threshold, floor, box, com_target):
         for y in range(caps.shape[1]):
             for x in range(caps.shape[2]):
                 ink[y, x] = 1.0 - caps[b, y, x]  # invert: white ink on black
-        if not _w_core(ink, out[b, 0], threshold, floor, box, com_target, 0, ink.shape[0] - 1,
-                       0, ink.shape[1] - 1):
+        if not w_core(ink, out[b, 0], threshold, floor, box, com_target, 0, ink.shape[0] - 1,
+                      0, ink.shape[1] - 1):
             out[b, 0, :, :] = 0.0
             empty[b] = True

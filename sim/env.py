@@ -24,7 +24,8 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from sim.trajectory import HIGH, LOW, N_P
-from sim.writers import Writer, make_writer
+from sim.writer import Writer
+from sim.writers import make_writer
 
 Z_DIM = 10  # G's input noise, paper 000: 10 -> 100 -> 50 -> 3 N_p
 
@@ -33,7 +34,7 @@ class WritingEnv(EnvBase):
     """``z`` and target numeral in, trajectory as action, image out.
 
     Args:
-        writer: ``"fast"``, ``"arm"`` or a :class:`~sim.writers.Writer` instance.
+        writer: ``"fast"``, ``"arm"`` or a :class:`~sim.writer.Writer` instance.
         batch_size: numerals written per step.
         numerals: the target numeral of every row (an int), or one per row (a sequence).
         z_dim: length of the noise vector ``z ~ N(0, I)``.

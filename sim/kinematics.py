@@ -34,9 +34,13 @@ fourth axis of paper 000's 4-axis arm) keeps the pen vertical at ``theta_2 - the
 An optional horizontal offset ``l_5`` of the pen from the wrist (a tool mounted in front of
 the flange) replaces ``d`` by ``d - l_5``; ``l_5 = 0`` is paper 002's arm.  Units: metres and
 radians; all functions are vectorised over leading dimensions.
+
+``kinematics_from_urdf`` builds the model of one of the project's arm URDFs (``sim/assets``):
+link lengths and joint limits read from the file.
 """
 from __future__ import annotations
 
+import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 
 import numpy as np
@@ -158,3 +162,23 @@ class ThreeDofArm:
         q = np.stack([t1, t2, t3], axis=-1)
         reached = np.linalg.norm(self.fk(q) - p, axis=-1) <= tol
         return q, reached
+
+
+def kinematics_from_urdf(path) -> ThreeDofArm:
+    """The closed-form model of one of the project's arm URDFs (``sim/assets``): link lengths
+    and joint limits read from the file, so the URDF is the one source of truth."""
+    root = ET.parse(path).getroot()
+    joints = {j.get("name"): j for j in root.iter("joint")}
+
+    def xyz(name):
+        return [float(v) for v in joints[name].find("origin").get("xyz").split()]
+
+    def limits(name):
+        lim = joints[name].find("limit")
+        return float(lim.get("lower")), float(lim.get("upper"))
+
+    pen = next(n for n in joints if n not in ("theta1", "theta2", "theta3", "pen_tip_joint"))
+    tip = xyz("pen_tip_joint")
+    lo, hi = zip(*(limits(n) for n in ("theta1", "theta2", "theta3")))
+    return ThreeDofArm(l1=xyz("theta2")[2], l2=-xyz("theta3")[2], l3=xyz(pen)[2], l4=-tip[2],
+                       l5=tip[0], lower=lo, upper=hi)

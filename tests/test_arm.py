@@ -6,9 +6,13 @@ import numpy as np
 import pybullet as pb
 import pytest
 
-from sim.arm import ARMS, ArmWriter, BoardCamera, calibrate, image_iou, random_trajectories
+from sim.arm import ArmWriter
+from sim.board import BoardCamera
+from sim.calibration import calibrate, image_iou, random_trajectories
+from sim.fast_writer import FastWriter
+from sim.robots import ARMS
 from sim.trajectory import BoardMapping, TrajectoryError
-from sim.writers import FastWriter, make_writer
+from sim.writers import make_writer
 
 
 @pytest.fixture(scope="module")

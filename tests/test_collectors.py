@@ -12,7 +12,7 @@ from torchrl.envs.utils import check_env_specs
 
 from sim.arm import ArmWriter
 from sim.env import WritingEnv
-from sim.writers import FastWriter
+from sim.fast_writer import FastWriter
 
 B = 4  # numerals per env step
 

@@ -5,9 +5,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sim.arm import kinematics_from_urdf
 from sim.assets import asset
-from sim.kinematics import ThreeDofArm
+from sim.kinematics import ThreeDofArm, kinematics_from_urdf
 
 
 def _random_reachable(arm: ThreeDofArm, n: int, seed: int) -> np.ndarray:

@@ -10,8 +10,9 @@ from hypothesis import strategies as st
 from sim.brush import BrushModel
 from sim.camera import Camera
 from sim.datasets import DatasetError, load_digits, load_idx, stratified_split
+from sim.fast_writer import FastWriter, TrackingModel
 from sim.trajectory import BoardMapping, TrajectoryError, as_batch, clip_to_bounds
-from sim.writers import FastWriter, TrackingModel, make_writer
+from sim.writers import make_writer
 
 
 def test_eq8_board_mapping_is_exact():
