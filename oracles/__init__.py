@@ -5,9 +5,12 @@ and the satisfaction survey.  An oracle sees images only, never the learner.
     users = load_panel()            # the default ten (oracles/panels/default.toml)
     answers = users[0].answer_batch(queries)
 
-Modules: ``style`` (measurements), ``legibility`` (the legibility judge), ``users``
-(``OracleUser``: utility, gate, answer model), ``panel`` (panel files), ``satisfaction``
-(the survey).  The names below are imported on first use, so ``import oracles`` stays light.
+Modules: ``style`` (the style measurements and descriptors), ``images`` (the images' input
+contract), ``skeleton`` (a glyph's skeleton), ``measure_kernels`` (the measurements' numba
+kernels), ``hershey`` (printed templates of print-likeness), ``reference`` (z units against
+ordinary handwriting), ``legibility`` (the legibility judge), ``users`` (``OracleUser``:
+utility, gate, answer model), ``panel`` (panel files), ``satisfaction`` (the survey).  The
+names below are imported on first use, so ``import oracles`` stays light.
 """
 from importlib import import_module
 

@@ -23,7 +23,7 @@ from typing import Mapping
 
 import numpy as np
 
-from oracles import style
+from oracles.images import as_images
 from oracles.users import OracleUser
 
 RATINGS = ("Poor", "Fair", "Good")
@@ -42,18 +42,19 @@ class SurveyResult:
 
 def _tally(user: OracleUser, final, reference, numeral) -> tuple[int, int, int, int]:
     """(wins, decisive comparisons, legible finals, finals) of one numeral, all pairs."""
-    fa, fb = style.as_images(final), style.as_images(reference)
+    fa, fb = as_images(final), as_images(reference)
     if len(fa) == 0 or len(fb) == 0:
         raise ValueError("the survey needs at least one final and one reference image")
-    ua, la = user._judge(fa, numeral)
-    ub, lb = user._judge(fb, numeral)
+    ua, la = user.judge(fa, numeral)
+    ub, lb = user.judge(fb, numeral)
     na, nb = len(ua), len(ub)
     win, lose = user.considered(np.repeat(ua, nb), np.tile(ub, na), np.repeat(la, nb), np.tile(lb, na))
     return int(win.sum()), int(win.sum() + lose.sum()), int(la.sum()), na
 
 
-def _rate(wins: int, decisive: int, legible: int, total: int, good_min: float, fair_min: float,
-          legible_min: float) -> SurveyResult:
+def verdict(wins: int, decisive: int, legible: int, total: int, good_min: float, fair_min: float,
+            legible_min: float) -> SurveyResult:
+    """The rating rule of the module doc applied to the counts of a survey."""
     rate = wins / decisive if decisive else float("nan")
     share = legible / total
     if share < legible_min or not decisive or rate < fair_min:
@@ -69,7 +70,7 @@ def survey_details(user: OracleUser, final_images, reference_images, numeral: in
                    good_min: float = GOOD_MIN, fair_min: float = FAIR_MIN,
                    legible_min: float = LEGIBLE_MIN) -> SurveyResult:
     """The survey for one numeral with the evidence behind the rating."""
-    return _rate(*_tally(user, final_images, reference_images, numeral), good_min, fair_min, legible_min)
+    return verdict(*_tally(user, final_images, reference_images, numeral), good_min, fair_min, legible_min)
 
 
 def survey(user: OracleUser, final_images, reference_images, numeral: int, **thresholds) -> str:
@@ -89,4 +90,4 @@ def survey_numerals(user: OracleUser, finals: Mapping[int, np.ndarray], referenc
     tot = np.zeros(4, np.int64)
     for n in sorted(finals):
         tot += _tally(user, finals[n], references[n], n)
-    return _rate(*map(int, tot), good_min, fair_min, legible_min)
+    return verdict(*map(int, tot), good_min, fair_min, legible_min)

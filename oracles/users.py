@@ -55,6 +55,7 @@ import numpy as np
 from hitl.feedback import Answer, Query
 from oracles import style
 from oracles import legibility
+from oracles.images import as_images, as_numerals
 
 CLIP = 4.0  # an axis stops getting worse this many scales away from its target
 TERM_MAX = math.sqrt(1.0 + CLIP * CLIP) - 1.0  # the most one unit of axis weight can cost
@@ -157,10 +158,6 @@ class _PerceptionCache:
 perceive = _PerceptionCache()
 
 
-def _stack(images) -> np.ndarray:
-    return style.as_images(images)
-
-
 def _nonneg_int(value, what: str) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
         raise ValueError(f"query {what} must be a non-negative integer to seed the answer; got {value!r}")
@@ -213,10 +210,11 @@ class OracleUser:
         gate_min = -(g.weight * math.log(g.confident / g.illegible) + g.typical_weight * g.atypical) if g else 0.0
         return style_min + gate_min - FLOOR_MARGIN
 
-    def _judge(self, images, numeral) -> tuple[np.ndarray, np.ndarray]:
-        """(utility ``[B]``, legible ``[B]`` bool) of a batch."""
-        x = _stack(images)
-        nums = style.as_numerals(numeral, len(x))
+    def judge(self, images, numeral) -> tuple[np.ndarray, np.ndarray]:
+        """(utility ``[B]``, legible ``[B]`` bool) of a batch: :meth:`utility` and :meth:`legible`
+        in one pass."""
+        x = as_images(images)
+        nums = as_numerals(numeral, len(x))
         measures, p, atyp = perceive(x, nums)
         return self._utility(measures, p, atyp, nums)
 
@@ -238,17 +236,17 @@ class OracleUser:
 
     def utility(self, images, numeral) -> np.ndarray:
         """Deterministic utility of each image as the numeral, including the legibility gate."""
-        return self._judge(images, numeral)[0]
+        return self.judge(images, numeral)[0]
 
     def legible(self, images, numeral) -> np.ndarray:
         """Whether each image reads as the numeral (all True for an ungated user)."""
-        return self._judge(images, numeral)[1]
+        return self.judge(images, numeral)[1]
 
     def prob_left(self, left_images, right_images, numeral) -> np.ndarray:
         """Bradley-Terry probability that left is preferred (paper 000 eq. 1 with temperature),
         before mistakes and the Both / Neither thresholds."""
-        ul, _ = self._judge(left_images, numeral)
-        ur, _ = self._judge(right_images, numeral)
+        ul, _ = self.judge(left_images, numeral)
+        ur, _ = self.judge(right_images, numeral)
         if len(ul) != len(ur):
             raise ValueError(f"{len(ul)} left images but {len(ur)} right images")
         return _bt(ul - ur, self.temperature)
@@ -269,8 +267,8 @@ class OracleUser:
 
     def answer_probabilities(self, left_images, right_images, numeral) -> np.ndarray:
         """Exact ``[B, 4]`` probabilities of the answers (columns: Left, Right, Both, Neither)."""
-        ul, ll = self._judge(left_images, numeral)
-        ur, lr = self._judge(right_images, numeral)
+        ul, ll = self.judge(left_images, numeral)
+        ur, lr = self.judge(right_images, numeral)
         if len(ul) != len(ur):
             raise ValueError(f"{len(ul)} left images but {len(ur)} right images")
         return self._answer_probs(ul, ur, ll, lr)
@@ -288,10 +286,10 @@ class OracleUser:
         queries = list(queries)
         if not queries:
             return []
-        left = np.stack([_stack(q.left)[0] for q in queries])
-        right = np.stack([_stack(q.right)[0] for q in queries])
+        left = np.stack([as_images(q.left)[0] for q in queries])
+        right = np.stack([as_images(q.right)[0] for q in queries])
         nums = np.array([_nonneg_int(q.numeral, "numeral") for q in queries], np.int64)
-        u, legible = self._judge(np.concatenate([left, right]), np.concatenate([nums, nums]))
+        u, legible = self.judge(np.concatenate([left, right]), np.concatenate([nums, nums]))
         b = len(queries)
         probs = self._answer_probs(u[:b], u[b:], legible[:b], legible[b:])
         draws = np.array([self.draw(q) for q in queries])
@@ -315,8 +313,8 @@ class OracleUser:
         always beats an illegible one).  ``judgement="answers"`` is the expected share of Left
         among the answer model's Left/Right answers, temperature and mistakes included.
         Returns NaN when no pair is decisive."""
-        ua, la = self._judge(images_a, numeral)
-        ub, lb = self._judge(images_b, numeral)
+        ua, la = self.judge(images_a, numeral)
+        ub, lb = self.judge(images_b, numeral)
         if pairing == "all":
             na, nb = len(ua), len(ub)
             ua, la = np.repeat(ua, nb), np.repeat(la, nb)

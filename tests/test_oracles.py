@@ -10,7 +10,8 @@ import pytest
 from hitl.feedback import Answer, FeedbackSource, Query, answer_all
 from oracles import Axis, Gate, OracleUser, load_panel, survey, survey_details
 from oracles import legibility, style
-from oracles.satisfaction import _rate
+from oracles.images import as_images
+from oracles.satisfaction import verdict
 from oracles.users import TERM_MAX, perceive
 from sim.datasets import stratified_split
 
@@ -53,7 +54,7 @@ def test_utility_is_the_documented_formula(test_digits):
 def test_gated_utility_adds_the_legibility_penalty_exactly(panel, test_digits):
     u = panel[2]  # Cleo: thickness and contrast in z units
     imgs = test_digits.of(5)[:40]
-    measures, p, atyp = perceive(style.as_images(imgs), np.full(40, 5))
+    measures, p, atyp = perceive(as_images(imgs), np.full(40, 5))
     style_u = sum(a.term(measures[a.measure], np.full(40, 5)) for a in u.axes)
     g = u.gate
     legible = (p >= g.illegible) & (atyp <= g.atypical)
@@ -184,8 +185,8 @@ def test_the_ten_default_users_disagree_on_mnist_pairs(panel, mnist):
     left, right = mnist.images[idx[:, 0]], mnist.images[idx[:, 1]]
     decisions = []
     for u in panel:
-        ul, ll = u._judge(left, nums)
-        ur, lr = u._judge(right, nums)
+        ul, ll = u.judge(left, nums)
+        ur, lr = u.judge(right, nums)
         win, lose = u.considered(ul, ur, ll, lr)
         decisions.append(np.where(win, 1, np.where(lose, -1, 0)))
         assert (win | lose).mean() > 0.9  # mostly decisive
@@ -242,10 +243,10 @@ def test_users_prefer_writing_near_their_targets(panel, test_digits, numeral):
 
 
 def test_survey_rule_and_ratings(panel, test_digits):
-    assert _rate(8, 10, 10, 10, 0.7, 0.5, 0.5).rating == "Good"
-    assert _rate(6, 10, 10, 10, 0.7, 0.5, 0.5).rating == "Fair"
-    assert _rate(4, 10, 10, 10, 0.7, 0.5, 0.5).rating == "Poor"
-    assert _rate(9, 10, 4, 10, 0.7, 0.5, 0.5).rating == "Poor"  # mostly illegible
+    assert verdict(8, 10, 10, 10, 0.7, 0.5, 0.5).rating == "Good"
+    assert verdict(6, 10, 10, 10, 0.7, 0.5, 0.5).rating == "Fair"
+    assert verdict(4, 10, 10, 10, 0.7, 0.5, 0.5).rating == "Poor"
+    assert verdict(9, 10, 4, 10, 0.7, 0.5, 0.5).rating == "Poor"  # mostly illegible
     ben = {u.name: u for u in panel}["Ben"]
     base = upright(test_digits, 7)
     italic = sheared(base, 0.45)

@@ -5,9 +5,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from oracles import style
+from oracles import hershey, style
 from sim.camera import Camera
-from sim.writers import FastWriter
+from sim.fast_writer import FastWriter
 
 
 def w_of(ink: np.ndarray) -> np.ndarray:
@@ -132,12 +132,12 @@ def test_hershey_digit_is_more_print_like_than_mnist_digits(mnist):
     for n in range(10):
         real = style.print_likeness(mnist.of(n), n)
         for font, thick, scale in (("PLAIN", 5, 3.0), ("SIMPLEX", 4, 2.5)):
-            printed = style.print_likeness(style.hershey_glyph(n, font, thickness=thick, scale=scale), n)[0]
+            printed = style.print_likeness(hershey.hershey_glyph(n, font, thickness=thick, scale=scale), n)[0]
             assert (real < printed).mean() >= 0.98, (n, font, printed, np.quantile(real, 0.98))
 
 
 def test_print_likeness_of_a_template_is_one_and_falls_with_shear():
-    g = style.printed_glyphs()[7, 0]
+    g = hershey.printed_glyphs()[7, 0]
     assert style.print_likeness(g, 7)[0] == pytest.approx(1.0)
     big = cv2.resize(g, (112, 112), interpolation=cv2.INTER_LINEAR)
     values = []
