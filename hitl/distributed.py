@@ -32,10 +32,11 @@ import torch
 from torchrl.collectors import Collector
 
 from hitl.config import HitlConfig
+from hitl.policy import make_policy
+from hitl.train import Algorithm2
 from sim.config import ConfigError
-from sim.seeding import stream_seed
-from hitl.train import Algorithm2, make_policy
 from sim.env import WritingEnv
+from sim.seeding import stream_seed
 
 INSTALL_HINT = "pip install -e '.[ray]'"
 
@@ -115,7 +116,7 @@ def ray_arm_collector(policy, numerals: Sequence[int], N: int, cfg: HitlConfig, 
     arm workers (one CPU each) writing ``N`` numerals of each run in ``numerals`` per batch.
 
     ``policy`` maps a worker's batch (``z [R * N / W, z_dim]``) to actions (see
-    :func:`hitl.train.make_policy` with ``runs=len(numerals)``); ``iterations``: batches to
+    :func:`hitl.policy.make_policy` with ``runs=len(numerals)``); ``iterations``: batches to
     collect (default ``cfg.T``).  Ray must be connected (:func:`connect`).  Batches come back
     stacked ``[W, R * N / W, 1]``; :func:`to_runs` puts them in ``[R, N]`` order."""
     require_ray()
@@ -179,9 +180,9 @@ class RayArmAlgorithm2(Algorithm2):
             self._ray_iter = iter(self._ray)
         self._ray.update_policy_weights_(self.worker_policy)  # G after iteration i - 1's update
         seed_workers(self._ray, cfg.seed, i)
-        td = to_runs(next(self._ray_iter), R, N)
+        batch = to_runs(next(self._ray_iter), R, N)  # the TensorDict [R, N] of hitl.train's keys
         self._ray_next = i + 1
-        return dict(z=td["z"], action=td["action"], image=td["next", "image"], loc=td["loc"])
+        return batch
 
     def _stop_workers(self):
         if self._ray is not None:

@@ -4,15 +4,36 @@ This is the only part of ``hitl`` that a user-side package (``oracles``) may imp
 answers a :class:`Query` with an :class:`Answer`; the learner turns answers into the Bernoulli
 parameter ``mu`` of paper 000 (Algorithm 1, lines 6-14): Left -> 1, Right -> 0, Both -> 0.5,
 Neither -> the pair is dropped.  Three kinds of source implement it: oracle users
-(``oracles``), the terminal prompt (``hitl.ask``) and replay from the comparison log.
+(``oracles``), the terminal prompt (``hitl.terminal``) and replay from the comparison log.
+
+A source answers in one of three ways, and :func:`answer_all` asks each the way it prefers:
+
+* ``answer(query)``: one pair at a time (every source has it);
+* ``answer_batch(queries)``: many at once (a synthetic user vectorises);
+* ``answer_round(queries, given)``: interactively, as a stream of events, :class:`Given`
+  (an answer to pair ``index``) and :class:`Retracted` (the person took back their answer to
+  pair ``index``: undo), until every pair has an answer.  ``given`` holds answers already
+  known (e.g. from a log after a restart), which the source does not ask again but may let
+  the person take back.  Whoever consumes the stream decides what to do with each event: the
+  comparison log (``hitl.log.LoggedSource``) commits each one the moment it arrives, so no
+  source needs to know that it is logged.
+
+What is shown is 8-bit (:func:`quantize`): a screen shows grey levels, the log keeps them, and
+the learner trains on exactly what was shown.
 """
 from __future__ import annotations
 
 import enum
 from dataclasses import dataclass, field
-from typing import Protocol, Sequence, runtime_checkable
+from typing import Iterator, Protocol, Sequence, runtime_checkable
 
 import numpy as np
+
+
+def quantize(image) -> np.ndarray:
+    """What a screen shows and the log keeps: 8-bit grey levels, back to float32 ``[1, 28, 28]``."""
+    a = np.asarray(image, dtype=np.float32).reshape(-1, 28, 28)[:1]
+    return (np.round(np.clip(a, 0, 1) * 255) / 255).astype(np.float32)
 
 
 class Answer(str, enum.Enum):
@@ -52,6 +73,24 @@ class Query:
     run: str = ""  # which training run asks
     index: int = 0  # k in Algorithm 1 (0..K-1) within this iteration
     extra: dict = field(default_factory=dict)  # e.g. trajectories, writer settings
+    number: int = 0  # this pair's place (1-based) among the pairs the learner asks this user; 0: not counted
+    total: int = 0  # how many pairs the learner will ask this user in all (0: not known)
+
+
+@dataclass(frozen=True)
+class Given:
+    """An event of :meth:`answer_round`: the answer to ``queries[index]``."""
+
+    index: int
+    answer: "Answer"
+
+
+@dataclass(frozen=True)
+class Retracted:
+    """An event of :meth:`answer_round`: the answer to ``queries[index]`` is taken back (undo);
+    the pair will be answered again later in the stream."""
+
+    index: int
 
 
 @runtime_checkable
@@ -64,9 +103,29 @@ class FeedbackSource(Protocol):
     def answer(self, query: Query) -> Answer: ...
 
 
+class InteractiveSource(FeedbackSource, Protocol):
+    """A source that answers a round as a stream of :class:`Given` / :class:`Retracted` events."""
+
+    def answer_round(self, queries: Sequence[Query], given: Sequence["Answer | None"]) -> Iterator[Given | Retracted]: ...
+
+
+def answers_of_round(events, given: Sequence["Answer | None"]) -> list["Answer | None"]:
+    """Apply a stream of round events to the answers known before it; returns the answers."""
+    out = list(given)
+    for event in events:
+        out[event.index] = Answer.parse(event.answer) if isinstance(event, Given) else None
+    return out
+
+
 def answer_all(source: FeedbackSource, queries: Sequence[Query]) -> list[Answer]:
-    """Answer many queries; sources that can vectorise provide ``answer_batch``."""
+    """Answer many queries, the way the source prefers: a round of events, a batch, or one by one."""
+    queries = list(queries)
+    if hasattr(source, "answer_round"):
+        answers = answers_of_round(source.answer_round(queries, [None] * len(queries)), [None] * len(queries))
+        if None in answers:
+            raise RuntimeError(f"{source.name}'s round ended with unanswered pairs")
+        return answers
     batch = getattr(source, "answer_batch", None)
     if batch is not None:
-        return [Answer.parse(a) for a in batch(list(queries))]
+        return [Answer.parse(a) for a in batch(queries)]
     return [Answer.parse(source.answer(q)) for q in queries]

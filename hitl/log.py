@@ -9,12 +9,14 @@ answered, which run, numeral, iteration and pair (k), both images as 8-bit PNG (
 was shown: the learner trains on the same quantised images, so a replay is bit-identical), the
 raw trajectories, the answer and its mu, the source (oracle / human / replay) and the time.
 
-Sources built on the log:
+Sources built on the log, each wrapping from outside (no source needs to know it is logged):
 
 * :class:`LoggedSource` wraps any feedback source: a query already in the log (same run,
-  iteration and k) is answered from the log — that is how an interrupted session resumes
-  without asking again; a new query is asked and committed before the learner sees it (a
-  source that ``logs_itself``, the terminal prompt, commits each answer as it is given).
+  iteration and k, and the same images) is answered from the log — that is how an interrupted
+  session resumes without asking again; a new query is asked and committed before the learner
+  sees it.  A synthetic source's round is committed in one transaction; an interactive source
+  (``answer_round``, the terminal prompt) has each answer committed the moment it is given and
+  each undo applied at once.
 * :class:`ReplaySource` answers only from the log and checks that the images it is asked about
   are the logged ones — retraining from a log without asking anyone.
 """
@@ -31,7 +33,7 @@ from typing import Sequence
 import cv2
 import numpy as np
 
-from hitl.feedback import Answer, FeedbackSource, Query, answer_all
+from hitl.feedback import Answer, FeedbackSource, Given, Query, answer_all, quantize
 
 SCHEMA_VERSION = 1
 APPLICATION = "writing-lab comparison log"
@@ -62,12 +64,6 @@ CREATE INDEX IF NOT EXISTS answers_by_user ON answers (user, run);
 
 class LogError(RuntimeError):
     """A log file that is corrupt, foreign, of another schema version, or lacks an answer."""
-
-
-def quantize(image) -> np.ndarray:
-    """What a screen shows and the log keeps: 8-bit grey levels, back to float32 [1, 28, 28]."""
-    a = np.asarray(image, dtype=np.float32).reshape(-1, 28, 28)[:1]
-    return (np.round(np.clip(a, 0, 1) * 255) / 255).astype(np.float32)
 
 
 def image_to_png(image) -> bytes:
@@ -302,42 +298,61 @@ class LoggedSource:
     """Any feedback source, with every answer committed to the log before it is used, and
     queries already in the log answered from it (resume without asking again).
 
-    A source with ``logs_itself = True`` (the terminal prompt, ``hitl.ask``) is handed the log
-    with ``attach_log(log)`` and gets the whole round: it answers logged queries from the log,
-    commits each new answer the moment it is given (not when the round ends) and may undo the
-    round's earlier answers, so nothing is recorded here a second time."""
+    A logged answer is reused only for the images it was given for: a query whose run,
+    iteration and pair are in the log with other images raises :class:`LogError` (the settings
+    or the seed changed since).  An interactive source (``answer_round``) gets the whole round
+    with the logged answers as ``given``; each answer it yields is committed at once and each
+    undo (``Retracted``) deletes that answer's row."""
 
     def __init__(self, source: FeedbackSource, log: ComparisonLog):
         self.source, self.log = source, log
         self.name, self.kind = source.name, source.kind
         self.asked = 0  # answers obtained from the wrapped source in this session
-        self.logs_itself = bool(getattr(source, "logs_itself", False))
-        if self.logs_itself:
-            source.attach_log(log)
+
+    def _logged(self, q: Query) -> LoggedAnswer | None:
+        row = self.log.lookup(q.run, q.iteration, q.index)
+        if row is not None and not (np.array_equal(row.left, quantize(q.left))
+                                    and np.array_equal(row.right, quantize(q.right))):
+            raise LogError(f"{self.log.path} holds another pair for run {q.run!r}, iteration {q.iteration}, "
+                           f"pair {q.index}: the settings changed since it was answered. Use the same "
+                           "settings (and seed) to resume, or another log for a new session")
+        return row
+
+    def _record(self, q: Query, a: Answer) -> int:
+        return self.log.record(q, a, self.kind, q.extra.get("left_traj"), q.extra.get("right_traj"))
 
     def answer_batch(self, queries: Sequence[Query]) -> list[Answer]:
-        if self.logs_itself:
-            self.asked += sum(self.log.lookup(q.run, q.iteration, q.index) is None for q in queries)
-            return answer_all(self.source, queries)
-        out: list[Answer | None] = []
-        missing = []
-        for q in queries:
-            row = self.log.lookup(q.run, q.iteration, q.index)
-            out.append(row.answer if row is not None else None)
-            if row is None:
-                missing.append(q)
-        if missing:
-            fresh = answer_all(self.source, missing)
-            it = iter(fresh)
-            # the round's answers are committed together before the learner sees any of them
-            with self.log.transaction():
-                for i, q in enumerate(queries):
-                    if out[i] is None:
-                        a = next(it)
-                        self.log.record(q, a, self.kind, q.extra.get("left_traj"), q.extra.get("right_traj"))
-                        out[i] = a
-            self.asked += len(missing)
+        queries = list(queries)
+        rows = [self._logged(q) for q in queries]
+        if all(r is not None for r in rows):
+            return [r.answer for r in rows]
+        if hasattr(self.source, "answer_round"):
+            return self._interactive_round(queries, [(r.id, r.answer) if r is not None else None for r in rows])
+        missing = [q for q, r in zip(queries, rows) if r is None]
+        fresh = iter(answer_all(self.source, missing))
+        out = [r.answer if r is not None else None for r in rows]
+        # the round's answers are committed together before the learner sees any of them
+        with self.log.transaction():
+            for i, q in enumerate(queries):
+                if out[i] is None:
+                    out[i] = next(fresh)
+                    self._record(q, out[i])
+        self.asked += len(missing)
         return out  # type: ignore[return-value]
+
+    def _interactive_round(self, queries: list[Query], rows: list) -> list[Answer]:
+        """Each event of the source's round applied to the log the moment it arrives."""
+        for event in self.source.answer_round(queries, [r[1] if r is not None else None for r in rows]):
+            j = event.index
+            if isinstance(event, Given):
+                rows[j] = (self._record(queries[j], event.answer), Answer.parse(event.answer))
+                self.asked += 1
+            else:  # Retracted: the person took the answer back
+                self.log.delete(rows[j][0])
+                rows[j] = None
+        if any(r is None for r in rows):
+            raise LogError(f"{self.name}'s round ended with unanswered pairs")
+        return [r[1] for r in rows]
 
     def answer(self, query: Query) -> Answer:
         return self.answer_batch([query])[0]

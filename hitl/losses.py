@@ -9,17 +9,21 @@ runs, so runs stay independent.
   reaches it: pairs answered Neither are dropped before, and a NaN ``mu`` is rejected).
 * :class:`DiscriminatorLoss` — eq. 7 with label smoothing (real labels ~ U[0.7, 1.2], fake
   ~ U[0.0, 0.3], section III-C).
-* :func:`alpha_schedule` — eq. 13, ``alpha = i / T``; :func:`combined_reward` — eq. 12.
+* :func:`alpha_schedule` — eq. 13, ``alpha = i / T``; :func:`combined_reward` — eq. 12;
+  :func:`standardize_rewards` — ours, each reward z-scored within its run's batch first.
 * :func:`knn_entropy_reward` — ours, not in the paper: a particle estimate of the entropy of
   the written images, added to eq. 12's reward against mode collapse.
 * :class:`GeneratorLoss` — eq. 11, ``-sum_n log p(xi_n | G(z_n)) r_n`` (REINFORCE), with an
-  optional baseline.
+  optional baseline; the density is the policy actor's (``hitl.policy``).
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 import torch.nn.functional as F
-from tensordict import TensorDict, TensorDictBase
+from tensordict import NestedKey, TensorDict, TensorDictBase
+from torchrl.modules import ProbabilisticActor
 from torchrl.objectives import LossModule
 
 
@@ -45,6 +49,13 @@ def alpha_schedule(i: int, T: int, start: int = 0) -> float:
     if start <= 0:
         return min(max(i / T, 0.0), 1.0)
     return min(max((i - start) / max(T - start, 1), 0.0), 1.0)
+
+
+def standardize_rewards(r: torch.Tensor) -> torch.Tensor:
+    """Ours (``reward_scale="standardized"``): z-score each run's rewards within its batch
+    (``[R, N]``) before eq. 12 mixes them, so alpha really sets their weights; a constant row
+    becomes 0."""
+    return (r - r.mean(1, keepdim=True)) / (r.std(1, keepdim=True) + 1e-6)
 
 
 def combined_reward(r_hp: torch.Tensor, r_d: torch.Tensor, alpha: float) -> torch.Tensor:
@@ -79,19 +90,30 @@ def knn_entropy_reward(images: torch.Tensor, k: int = 3, pool: int = 2, eps: flo
 class PreferenceLoss(LossModule):
     """Eq. 2 over a batch of answered pairs.
 
-    Keys in: ``left``, ``right`` (images ``[R, K, 1, 28, 28]``), ``mu`` (``[R, K]``) and an
-    optional ``weight`` (``[R, K]``, 0 for padding).  Out: ``loss_preference``.
+    Keys in (``tensor_keys``): ``left``, ``right`` (images ``[R, K, 1, 28, 28]``), ``mu``
+    (``[R, K]``) and an optional ``weight`` (``[R, K]``, 0 for padding).  Out:
+    ``loss_preference`` and the ``accuracy`` on the decisive pairs.
     """
+
+    @dataclass
+    class _AcceptedKeys:
+        left: NestedKey = "left"
+        right: NestedKey = "right"
+        mu: NestedKey = "mu"
+        weight: NestedKey = "weight"
+
+    default_keys = _AcceptedKeys
 
     def __init__(self, preference_network: torch.nn.Module):
         super().__init__()
         self.preference_network = preference_network
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
-        left, right, mu = td["left"], td["right"], td["mu"]
+        keys = self.tensor_keys
+        left, right, mu = td[keys.left], td[keys.right], td[keys.mu]
         r, k = mu.shape
         h = self.preference_network(torch.cat([left, right], 1))
-        w = td.get("weight", torch.ones_like(mu))
+        w = td.get(keys.weight, torch.ones_like(mu))
         per_pair = preference_loss(h[:, :k], h[:, k:], mu, w)
         loss = (per_pair.sum(1) / w.sum(1).clamp_min(1.0)).sum()
         acc = ((h[:, :k] > h[:, k:]).float() == (mu > 0.5).float()).float()
@@ -101,7 +123,15 @@ class PreferenceLoss(LossModule):
 
 
 class DiscriminatorLoss(LossModule):
-    """Eq. 7 with label smoothing: keys ``real`` and ``fake`` (``[R, N, 1, 28, 28]``)."""
+    """Eq. 7 with label smoothing.  Keys in (``tensor_keys``): ``real`` and ``fake`` (images
+    ``[R, n, 1, 28, 28]``).  Out: ``loss_discriminator``, ``d_real``, ``d_fake``."""
+
+    @dataclass
+    class _AcceptedKeys:
+        real: NestedKey = "real"
+        fake: NestedKey = "fake"
+
+    default_keys = _AcceptedKeys
 
     def __init__(self, discriminator: torch.nn.Module, real_label=(0.7, 1.2), fake_label=(0.0, 0.3)):
         super().__init__()
@@ -109,7 +139,7 @@ class DiscriminatorLoss(LossModule):
         self.real_label, self.fake_label = real_label, fake_label
 
     def forward(self, td: TensorDictBase, generator: torch.Generator | None = None) -> TensorDictBase:
-        real, fake = td["real"], td["fake"]
+        real, fake = td[self.tensor_keys.real], td[self.tensor_keys.fake]
         logits = self.discriminator(torch.cat([real, fake], 1))
         n = real.shape[1]
         lo_r, hi_r = self.real_label
@@ -124,31 +154,39 @@ class DiscriminatorLoss(LossModule):
 
 
 class GeneratorLoss(LossModule):
-    """Eq. 11 (REINFORCE): ``-mean_n log N(xi_n; G(z_n), Sigma) (r_n - b)``.
+    """Eq. 11 (REINFORCE): ``-mean_n log pi(xi_n | z_n) (r_n - b)`` with the policy
+    ``pi = N(G(z), Sigma)`` of :func:`hitl.policy.make_policy`, asked for its distribution as
+    TorchRL's losses ask their actor (``get_dist``).
 
-    Keys in: ``z`` (``[R, N, 10]``), ``action`` (raw samples ``[R, N, N_p, 3]``), ``reward``
-    (``[R, N]``).  ``baseline``: ``"none"`` (the paper) or ``"mean"`` (the batch's mean reward,
-    per run: unbiased up to O(1/N) and much lower variance).
+    Keys in: the actor's own (``z``, ``[R, N, z_dim]``) and, renamed with ``set_keys``,
+    ``action`` (the raw samples ``[R, N, N_p, 3]``, scored as stored) and ``reward`` (``[R, N]``).  Out:
+    ``loss_generator`` and the mean ``log_prob``.  ``baseline``: ``"none"`` (the paper) or
+    ``"mean"`` (the batch's mean reward, per run: unbiased up to O(1/N) and much lower variance).
     """
 
-    def __init__(self, generator: torch.nn.Module, sigma: float = 1.0, baseline: str = "mean"):
+    @dataclass
+    class _AcceptedKeys:
+        action: NestedKey = "action"
+        reward: NestedKey = "reward"
+
+    default_keys = _AcceptedKeys
+
+    def __init__(self, actor_network: ProbabilisticActor, baseline: str = "mean"):
         super().__init__()
         if baseline not in ("none", "mean"):
             raise ValueError(f"baseline must be 'none' or 'mean'; got {baseline!r}")
-        self.generator = generator
-        self.sigma = float(sigma)
+        self.actor_network = actor_network
         self.baseline = baseline
 
-    def log_prob(self, z, action):
-        """Log density of the raw samples under ``N(G(z), sigma^2 I)`` (eq. 3)."""
-        mean = self.generator(z)
-        dist = torch.distributions.Normal(mean, self.sigma)
-        return dist.log_prob(action).flatten(2).sum(-1)
+    def log_prob(self, td: TensorDictBase) -> torch.Tensor:
+        """Log density of the stored raw samples under the current policy (eq. 3), ``[R, N]``."""
+        dist = self.actor_network.get_dist(td.select(*self.actor_network.in_keys))
+        return dist.log_prob(td[self.tensor_keys.action])
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
-        reward = td["reward"]
+        reward = td[self.tensor_keys.reward]
         if self.baseline == "mean":
             reward = reward - reward.mean(1, keepdim=True)
-        logp = self.log_prob(td["z"], td["action"])
+        logp = self.log_prob(td)
         loss = -(logp * reward.detach()).mean(1).sum()
         return TensorDict(loss_generator=loss, log_prob=logp.detach().mean())

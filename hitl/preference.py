@@ -6,13 +6,16 @@ ensemble of E members, and the pairs answered so far.
   their disagreement a useful signal for active pair selection.
 * :class:`DescriptorPreferenceLearner` — ours: H linear in injected image descriptors, eq. 2
   solved exactly per round.
-* :class:`AnsweredPairs` — what both share, and the interface Algorithm 2 and the
-  query-efficiency experiments use (``add``, ``count``, ``fit``, ``member_scores``, ``scores``,
-  ``accuracy``, ``state_dict``), so any model with it can take H's place.
+* :class:`PreferenceModel` — the typed interface Algorithm 2 and a preference round
+  (``hitl.preference_round``) use: any model with it can take H's place
+  (``Algorithm2(preference_model=factory)``, a :data:`PreferenceModelFactory`).
+* :class:`AnsweredPairs` — what both models share: the answered pairs, ``count``, ``scores``,
+  held-out ``accuracy`` and the pairs' part of a checkpoint.
 """
 from __future__ import annotations
 
 import hashlib
+from typing import Callable, Protocol, Sequence, runtime_checkable
 
 import numpy as np
 import torch
@@ -20,7 +23,43 @@ from tensordict import TensorDict
 
 from hitl.losses import PreferenceLoss
 from hitl.networks import ConvCritic
+from hitl.runs import RunSpec
 from sim.seeding import stream_seed
+
+
+@runtime_checkable
+class PreferenceModel(Protocol):
+    """H for P runs with an ensemble of E members: what Algorithm 2 and a preference round ask of it."""
+
+    P: int  # preference runs
+    E: int  # ensemble members per run
+
+    def add(self, p: int, left, right, mu: float) -> None:
+        """One answered pair of run p (mu = 1, 0 or 0.5; a Neither never gets here)."""
+
+    def count(self, p: int) -> int:
+        """Answered pairs of run p so far."""
+
+    def fit(self, steps: int, batch: int, gen: torch.Generator, only=None) -> float:
+        """Train on the answers (Algorithm 1, line 16); ``only``: per run, the pair indices to
+        train on (the paper's one step on this round's pairs).  Returns a training accuracy."""
+
+    def member_scores(self, images: torch.Tensor) -> torch.Tensor:
+        """Every member's reward ``[P, E, n]`` of images ``[P, n, 1, 28, 28]``."""
+
+    def scores(self, images: torch.Tensor) -> torch.Tensor:
+        """r^HP of eq. 12: the ensemble's mean reward ``[P, n]``."""
+
+    def accuracy(self, p: int, left, right, prefer_left) -> float:
+        """Agreement of run p's H with decisive judgements on held-out pairs."""
+
+    def state_dict(self) -> dict: ...
+
+    def load_state_dict(self, state: dict) -> None: ...
+
+
+# builds H for the preference runs of a stack from their seeds and specs
+PreferenceModelFactory = Callable[[Sequence[int], Sequence[RunSpec]], PreferenceModel]
 
 
 class AnsweredPairs:

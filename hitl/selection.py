@@ -1,5 +1,6 @@
 """Which pairs to show (Algorithm 1, line 5).
 
+* :func:`select_pairs` — either, by name.
 * :func:`random_pairs` — the paper: K pairs chosen at random without replacement from the N
   images written this iteration (2K distinct images).
 * :func:`active_pairs` — disagreement of an ensemble of preference networks (Christiano et al.
@@ -10,6 +11,20 @@ from __future__ import annotations
 
 import numpy as np
 import torch
+
+SELECTIONS = ("random", "active")
+
+
+def select_pairs(selection: str, n: int, k: int, rng: np.random.Generator, member_scores: torch.Tensor | None = None):
+    """Algorithm 1, line 5: ``[k, 2]`` distinct indices into ``range(n)``, by ``selection``
+    (``"active"`` needs the ensemble's rewards ``member_scores [E, n]`` of the n images)."""
+    if selection == "active":
+        if member_scores is None:
+            raise ValueError("active selection needs the preference ensemble's scores of the images")
+        return active_pairs(member_scores, k, rng)
+    if selection == "random":
+        return random_pairs(n, k, rng)
+    raise ValueError(f"selection must be one of {', '.join(SELECTIONS)}; got {selection!r}")
 
 
 def random_pairs(n: int, k: int, rng: np.random.Generator) -> np.ndarray:

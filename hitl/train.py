@@ -20,68 +20,34 @@ from __future__ import annotations
 
 import json
 import os
-import zlib
-from collections import defaultdict
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 from typing import Mapping, Sequence
 
 import numpy as np
 import torch
-from tensordict import TensorDict
-from tensordict.nn import TensorDictModule
+from tensordict import TensorDict, TensorDictBase
 from torchrl.collectors import Collector
-from torchrl.modules import IndependentNormal, ProbabilisticActor
 
 from hitl.config import HitlConfig
-from hitl.feedback import FeedbackSource, Query, answer_all
-from hitl.log import ComparisonLog, LoggedSource, quantize
-from hitl.losses import DiscriminatorLoss, GeneratorLoss, alpha_schedule, combined_reward, knn_entropy_reward
+from hitl.feedback import FeedbackSource
+from hitl.log import ComparisonLog, LoggedSource
+from hitl.losses import (DiscriminatorLoss, GeneratorLoss, alpha_schedule, combined_reward, knn_entropy_reward,
+                         standardize_rewards)
 from hitl.networks import ConvCritic, Generator
-from sim.seeding import stream_seed
-from hitl.preference import PreferenceLearner
-from hitl.selection import active_pairs, random_pairs
+from hitl.policy import make_policy, sample_actions
+from hitl.preference import PreferenceLearner, PreferenceModelFactory
+from hitl.preference_round import Asker, PreferenceRound
+from hitl.runs import RunSpec
 from sim.datasets import DigitData, load_digits
 from sim.env import WritingEnv
+from sim.seeding import stream_seed
 
 
-@dataclass(frozen=True)
-class RunSpec:
-    """One training run: a user's preference network (or none) for one numeral."""
-
-    run: str  # unique name, e.g. "ada/3" or "nopref/3"
-    numeral: int
-    user: str = ""  # whose answers train H; "" for the discriminator-only framework
-    preference: bool = True
-    seed: int = 0
-
-
-class _PolicyMean(torch.nn.Module):
-    """Flat env batch ``[R * N, z]`` -> per-run G -> ``loc [R * N, N_p, 3]`` and ``scale``."""
-
-    def __init__(self, generator: Generator, runs: int, sigma: float):
-        super().__init__()
-        self.generator, self.runs, self.sigma = generator, runs, sigma
-
-    def forward(self, z):
-        flat = z.shape[0]
-        loc = self.generator(z.reshape(self.runs, flat // self.runs, -1)).reshape(flat, -1, 3)
-        return loc, torch.full_like(loc, self.sigma)
-
-
-def make_policy(generator: Generator, runs: int, sigma: float, action_spec=None) -> ProbabilisticActor:
-    """The policy ``xi ~ N(G(z), Sigma)`` as a TorchRL ProbabilisticActor.  ``safe=False``: the
-    raw sample is the action (the writer clips it), so its log-probability is exact."""
-    module = TensorDictModule(_PolicyMean(generator, runs, sigma), in_keys=["z"], out_keys=["loc", "scale"])
-    return ProbabilisticActor(module, in_keys=["loc", "scale"], out_keys=["action"], spec=action_spec,
-                              distribution_class=IndependentNormal,
-                              distribution_kwargs={"event_dim": 2, "tanh_loc": False},
-                              return_log_prob=True, safe=False)
-
-
-def _standardize(r: torch.Tensor) -> torch.Tensor:
-    """z-score each run's rewards within its batch (``[R, N]``); a constant row becomes 0."""
-    return (r - r.mean(1, keepdim=True)) / (r.std(1, keepdim=True) + 1e-6)
+# The collector's batch, reshaped to [R, N] (runs x numerals), is the TensorDict every loss reads:
+#   "z" [R, N, z_dim], "action" [R, N, N_p, 3] (the raw samples), ("next", "image") [R, N, 1, 28, 28],
+#   and "reward" [R, N], set at training time from the current D and H (eq. 12).
+IMAGE = ("next", "image")
 
 
 def _adam(params, lr):
@@ -96,7 +62,7 @@ class Algorithm2:
                  cfg: HitlConfig | None = None, data: DigitData | None = None,
                  log: ComparisonLog | None = None, out_dir: str | Path | None = None,
                  progress: bool | int = False, writer_kwargs: dict | None = None, reward_model=None,
-                 preference_model=None):
+                 preference_model: PreferenceModelFactory | None = None):
         self.cfg = cfg = cfg or HitlConfig()
         # r^HP of eq. 12 comes from H unless a reward model replaces it: a callable from the
         # preference runs' images [P, n, 1, 28, 28] to rewards [P, n] (e.g. an upper-bound
@@ -130,31 +96,37 @@ class Algorithm2:
         self.D = ConvCritic(seeds, "D")
         # H and its answered pairs (Algorithm 1's data set D and M, accumulated per run): by
         # default the paper's CNN (an ensemble of cfg.ensemble); a factory
-        # ``preference_model(seeds, specs)`` of the preference runs may put another model with
-        # the AnsweredPairs interface in its place (e.g. DescriptorPreferenceLearner)
+        # ``preference_model(seeds, specs)`` of the preference runs may put any PreferenceModel
+        # in its place (e.g. DescriptorPreferenceLearner)
         self.pref = None
+        self.preference_round = None
         if self.pref_idx:
             pseeds, pspecs = [seeds[r] for r in self.pref_idx], [self.specs[r] for r in self.pref_idx]
             self.pref = (PreferenceLearner(pseeds, cfg.ensemble, cfg.lr_H) if preference_model is None
                          else preference_model(pseeds, pspecs))
+            self.preference_round = PreferenceRound(
+                self.pref, self.sources, [Asker(s.run, s.user, s.numeral) for s in pspecs], cfg.K, cfg.selection,
+                cfg.h_steps, cfg.h_batch, cfg.h_replay)
         self.opt_G = _adam(self.G.parameters(), cfg.lr_G)
         self.opt_D = _adam(self.D.parameters(), cfg.lr_D)
         self.loss_D = DiscriminatorLoss(self.D, (cfg.real_label_lo, cfg.real_label_hi),
                                         (cfg.fake_label_lo, cfg.fake_label_hi))
-        self.loss_G = GeneratorLoss(self.G, cfg.Sigma, cfg.baseline)
         self.history: list[dict] = []
         self.iteration = 0
         self._writer_kwargs = writer_kwargs or {}
         self.env = WritingEnv(cfg.writer, batch_size=self.R * cfg.N, n_points=cfg.N_p, z_dim=cfg.z_dim,
                               numerals=np.repeat([s.numeral for s in self.specs], cfg.N),
                               writer_kwargs=self._writer_kwargs)
+        # the policy xi ~ N(G(z), Sigma): the collector writes with it, eq. 11's loss scores with it
         self.policy = make_policy(self.G, self.R, cfg.Sigma, self.env.action_spec)
+        self.loss_G = GeneratorLoss(self.policy, cfg.baseline)
         if self.out_dir is not None and (self.out_dir / "checkpoint.pt").exists():
             self.load_checkpoint(self.out_dir / "checkpoint.pt")
         self._collector = None
 
     # -- collection (Algorithm 2, lines 2-3) -----------------------------------------------
-    def _collect(self, i: int):
+    def _collect(self, i: int) -> TensorDictBase:
+        """Iteration i's batch from the collector, as a TensorDict ``[R, N]`` (keys above)."""
         cfg = self.cfg
         if self._collector is None:
             # the collector resets the env once when built: that draw is iteration i's noise
@@ -164,16 +136,13 @@ class Algorithm2:
             self._iter = iter(self._collector)
         self.env.set_seed(stream_seed(cfg.seed, i, "z"))  # noise of iteration i + 1
         torch.manual_seed(stream_seed(cfg.seed, i, "xi"))  # the policy's sampling
-        td = next(self._iter).reshape(-1)
-        R, N = self.R, cfg.N
-        return dict(z=td["z"].reshape(R, N, -1), action=td["action"].reshape(R, N, cfg.N_p, 3),
-                    image=td["next", "image"].reshape(R, N, 1, 28, 28))
+        return next(self._iter).reshape(self.R, cfg.N)
 
     # -- one iteration ----------------------------------------------------------------------
     def step(self, i: int) -> dict:
         cfg, R, N = self.cfg, self.R, self.cfg.N
         batch = self._collect(i)
-        images = batch["image"]
+        images = batch[IMAGE]
         metrics = {"iteration": i}
 
         # lines 4-5: the discriminator, eq. 7, trained d_steps times (section III-C)
@@ -191,13 +160,14 @@ class Algorithm2:
         metrics.update(d_real=float(out["d_real"]), d_fake=float(out["d_fake"]))
 
         # lines 6-9: human-machine interaction and the preference network (Algorithm 1)
-        if self.pref is not None and i > cfg.H and i % cfg.S == 0:
+        if self.preference_round is not None and i > cfg.H and i % cfg.S == 0:
             metrics.update(self._preference_round(i, batch))
 
         # lines 10-11: combined reward, eq. 12 with alpha from eq. 13
         reward, alpha = self.reward(i, images)
+        batch.set("reward", reward)
         # line 12: the generator, eq. 11
-        out_g = self.loss_G(TensorDict(z=batch["z"], action=batch["action"], reward=reward))
+        out_g = self.loss_G(batch)
         self.opt_G.zero_grad()
         out_g["loss_generator"].backward()
         self.opt_G.step()
@@ -220,43 +190,20 @@ class Algorithm2:
         # r^ent, the entropy of the run's writing (0 with diversity = 0: the paper)
         r_ent = knn_entropy_reward(images, cfg.diversity_k) if cfg.diversity > 0 else torch.zeros_like(r_d)
         if cfg.reward_scale == "standardized":
-            r_d, r_hp, r_ent = _standardize(r_d), _standardize(r_hp), _standardize(r_ent)
+            r_d, r_hp, r_ent = standardize_rewards(r_d), standardize_rewards(r_hp), standardize_rewards(r_ent)
         pref = torch.tensor([s.preference for s in self.specs])[:, None]
         # beta: with diversity_fade the preference runs' entropy weight fades as H's grows
         beta_pref = cfg.diversity * (1.0 - alpha) if cfg.diversity_fade else cfg.diversity
         reward = torch.where(pref, combined_reward(r_hp, r_d, alpha) + beta_pref * r_ent, r_d + cfg.diversity * r_ent)
         return reward, alpha
 
-    def _preference_round(self, i: int, batch) -> dict:
-        """Algorithm 1, lines 4-16, for every preference run at once."""
-        cfg = self.cfg
-        images, actions = batch["image"], batch["action"]
-        queries: dict[str, list[tuple[int, Query]]] = defaultdict(list)
-        if cfg.selection == "active":
-            h_all = self.pref.member_scores(images[self.pref_idx])
-        for p, r in enumerate(self.pref_idx):
-            spec = self.specs[r]
-            rng = np.random.default_rng(stream_seed(spec.seed, spec.run, i, "pairs"))
-            pairs = (active_pairs(h_all[p], cfg.K, rng) if cfg.selection == "active"
-                     else random_pairs(cfg.N, cfg.K, rng))
-            for k, (a, b) in enumerate(pairs):
-                q = Query(left=quantize(images[r, a]), right=quantize(images[r, b]), user=spec.user,
-                          numeral=spec.numeral, iteration=i, run=spec.run, index=k,
-                          extra={"left_traj": actions[r, a].numpy(), "right_traj": actions[r, b].numpy()})
-                queries[spec.user].append((p, q))
-        new: list[list[int]] = [[] for _ in self.pref_idx]
-        answered = 0
-        for user, items in queries.items():
-            answers = answer_all(self.sources[user], [q for _, q in items])
-            for (p, q), ans in zip(items, answers):
-                answered += 1
-                if ans.mu is None:  # Algorithm 1, line 14: Neither -> abandon the pair
-                    continue
-                new[p].append(self.pref.count(p))
-                self.pref.add(p, q.left, q.right, ans.mu)
-        gen = torch.Generator().manual_seed(stream_seed(cfg.seed, i, "H"))
-        acc = self.pref.fit(cfg.h_steps, cfg.h_batch, gen, only=None if cfg.h_replay else new)
-        return {"answers": answered, "h_accuracy": acc}
+    def _preference_round(self, i: int, batch: TensorDictBase) -> dict:
+        """Algorithm 1, lines 4-17, for every preference run at once (``hitl.preference_round``)."""
+        cfg, idx = self.cfg, self.pref_idx
+        rngs = [np.random.default_rng(stream_seed(self.specs[r].seed, self.specs[r].run, i, "pairs")) for r in idx]
+        rounds = [j for j in range(cfg.T) if j > cfg.H and j % cfg.S == 0]
+        return self.preference_round(i, batch[IMAGE][idx], rngs, torch.Generator().manual_seed(stream_seed(cfg.seed, i, "H")),
+                                     trajectories=batch["action"][idx], round_index=rounds.index(i), rounds=len(rounds))
 
     # -- the whole loop ------------------------------------------------------------------
     def train(self, until: int | None = None, on_iteration=None) -> "Algorithm2":
@@ -289,8 +236,7 @@ class Algorithm2:
         Returns images ``[R, n, 1, 28, 28]`` and trajectories ``[R, n, N_p, 3]``."""
         gen = torch.Generator().manual_seed(stream_seed(seed, "sample"))
         z = torch.randn(self.R, n, self.cfg.z_dim, generator=gen)
-        loc = self.G(z)
-        xi = loc if mean else loc + self.cfg.Sigma * torch.randn(loc.shape, generator=gen)
+        xi = sample_actions(self.policy, z, gen, mean=mean)
         images = self.env.writer.write(xi.reshape(-1, self.cfg.N_p, 3)).images
         return torch.from_numpy(images).reshape(self.R, n, 1, 28, 28), xi
 
@@ -341,8 +287,6 @@ def train_run(source: FeedbackSource | None, numeral: int, cfg: HitlConfig | Non
               seed: int = 0, data: DigitData | None = None, log: ComparisonLog | None = None,
               out_dir=None, progress: bool = False) -> Algorithm2:
     """One user, one numeral (``source=None``: the framework without preference network)."""
-    pref = source is not None
-    spec = RunSpec(run=f"{source.name if pref else 'nopref'}/{numeral}/seed{seed}", numeral=numeral,
-                   user=source.name if pref else "", preference=pref, seed=seed)
-    algo = Algorithm2([spec], {source.name: source} if pref else {}, cfg, data, log, out_dir, progress)
+    spec = RunSpec.of(source.name if source is not None else "", numeral, seed)
+    algo = Algorithm2([spec], {source.name: source} if source is not None else {}, cfg, data, log, out_dir, progress)
     return algo.train()

@@ -53,7 +53,7 @@ def matmul_throughput(m: int = 2048, k: int = 512, n: int = 512, seconds: float 
 
 def writer_rate(writer, batch: int, seconds: float = 1.0) -> float:
     """Numerals per second of ``writer.write`` on random valid trajectories of ``batch``."""
-    from sim.arm import random_trajectories
+    from sim.calibration import random_trajectories
 
     xi = random_trajectories(batch, seed=0, n_points=writer.n_points)
     return batch / statistics.median(_times(lambda: writer.write(xi), seconds))
@@ -189,11 +189,12 @@ def run_bench(out: Path, stack: int = 0, seconds: float = 1.0, regular: int = 5,
 
     torch.set_num_threads(1)
     from hitl.config import HitlConfig
-    from hitl.train import RunSpec
+    from hitl.runs import RunSpec
     from oracles import load_panel
     from sim.arm import ArmWriter
-    from sim.writers import FastWriter
-    from studies.ten_users import StudyConfig, plan_runs, split_groups
+    from sim.fast_writer import FastWriter
+    from studies.ten_users.config import StudyConfig
+    from studies.ten_users.plan import plan_runs, split_groups
 
     load_start = os.getloadavg()
     t_start = time.time()

@@ -1,6 +1,6 @@
 """Scale out: the training groups of a study as Ray tasks (``python -m studies.ten_users --ray ADDRESS``).
 
-Each job (one group of runs, see ``studies.ten_users.run_training``) becomes one Ray task of one
+Each job (one group of runs, a ``studies.ten_users.plan.GroupJob``; see ``studies.ten_users.train``) becomes one Ray task of one
 CPU; Ray places the tasks on the machines of the cluster.  Nothing assumes a shared filesystem:
 
 * the driver sends each task what it needs from its own disk — the group's checkpoint (a group
@@ -31,39 +31,38 @@ import platform
 import shutil
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Callable
 
 from hitl.distributed import connect, require_ray
 from hitl.log import ComparisonLog
+from studies.ten_users.plan import RESULT, GroupJob  # RESULT is written last: it marks a finished group
 
-RESULT = "result.json"  # written last: its presence marks a finished group
 
-
-def _shipment(job: dict) -> dict:
+def _shipment(job: GroupJob) -> dict:
     """What the task needs from the driver's disk, as bytes."""
-    gdir = Path(job["dir"])
+    gdir = Path(job.dir)
     files = {}
     ckpt = gdir / "checkpoint.pt"
     if ckpt.exists():
         files[ckpt.name] = ckpt.read_bytes()
     log_rows, answers = None, 0
-    runs = [s["run"] for s in job["specs"]]
-    if Path(job["log"]).exists():
+    if Path(job.log).exists():
         with tempfile.TemporaryDirectory() as tmp:
             part = Path(tmp) / "part.sqlite"
             with ComparisonLog(part) as mine:
-                answers = mine.merge(job["log"], runs=runs)
+                answers = mine.merge(job.log, runs=job.runs)
             if answers:
                 log_rows = part.read_bytes()
     panel = None
-    if job.get("panel"):
-        p = Path(job["panel"])
+    if job.panel:
+        p = Path(job.panel)
         panel = (p.name, p.read_bytes())
     return {"files": files, "log": log_rows, "answers": answers, "panel": panel}
 
 
-def _run_job(fn: Callable[[dict], str], job: dict, shipment: dict) -> dict:
+def _run_job(fn: Callable[[GroupJob], str], job: GroupJob, shipment: dict) -> dict:
     """On the worker: train the group in a scratch folder; return its files and its log."""
     t0 = time.time()
     scratch = Path(tempfile.mkdtemp(prefix="writing-lab-group-"))
@@ -75,11 +74,11 @@ def _run_job(fn: Callable[[dict], str], job: dict, shipment: dict) -> dict:
         log = scratch / "comparisons.sqlite"
         if shipment["log"] is not None:
             log.write_bytes(shipment["log"])
-        local = dict(job, dir=str(gdir), log=str(log))
+        local = replace(job, dir=str(gdir), log=str(log))
         if shipment["panel"] is not None:
             name, data = shipment["panel"]
             (scratch / name).write_bytes(data)
-            local["panel"] = str(scratch / name)
+            local = replace(local, panel=str(scratch / name))
         fn(local)
         packed = scratch / "packed.sqlite"  # one self-contained file (no WAL beside it)
         with ComparisonLog(packed) as out:
@@ -93,14 +92,14 @@ def _run_job(fn: Callable[[dict], str], job: dict, shipment: dict) -> dict:
         shutil.rmtree(scratch, ignore_errors=True)
 
 
-def _receive(job: dict, payload: dict) -> None:
+def _receive(job: GroupJob, payload: dict) -> None:
     """On the driver: merge the task's answers, then write the group folder (``result.json`` last)."""
-    gdir = Path(job["dir"])
+    gdir = Path(job.dir)
     gdir.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
         part = Path(tmp) / "worker.sqlite"
         part.write_bytes(payload["log"])
-        with ComparisonLog(job["log"]) as log:
+        with ComparisonLog(job.log) as log:
             added = log.merge(part)
     files = payload["files"]
     if RESULT not in files:
@@ -113,16 +112,16 @@ def _receive(job: dict, payload: dict) -> None:
     (gdir / "ray_task.json").write_text(json.dumps(where, indent=1))
 
 
-def run_jobs_on_ray(fn: Callable[[dict], str], jobs: list[dict], address: str) -> list[str]:
+def run_jobs_on_ray(fn: Callable[[GroupJob], str], jobs: list[GroupJob], address: str) -> list[str]:
     """Run ``fn(job)`` for every job as a Ray task (one CPU each) and gather each job's group
     folder onto this machine; returns the folders in the order of ``jobs``.
 
-    ``fn`` is ``studies.ten_users.train_group``: it trains ``job["specs"]`` into ``job["dir"]``
-    with the comparison log ``job["log"]``.  ``address``: ``"local"`` or a cluster's address
+    ``fn`` is ``studies.ten_users.train.train_group``: it trains ``job.specs`` into ``job.dir``
+    with the comparison log ``job.log``.  ``address``: ``"local"`` or a cluster's address
     (:func:`hitl.distributed.connect`); a process already connected to Ray keeps its
     connection.  Jobs whose folder already holds a ``result.json`` are not run again."""
     ray = require_ray()
-    todo = [j for j in jobs if not (Path(j["dir"]) / RESULT).exists()]
+    todo = [j for j in jobs if not (Path(j.dir) / RESULT).exists()]
     if todo:
         owns = connect(address)
         try:
@@ -139,4 +138,4 @@ def run_jobs_on_ray(fn: Callable[[dict], str], jobs: list[dict], address: str) -
         finally:
             if owns:
                 ray.shutdown()
-    return [str(j["dir"]) for j in jobs]
+    return [str(j.dir) for j in jobs]

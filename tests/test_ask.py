@@ -17,8 +17,9 @@ import pexpect
 import pytest
 import torch
 
-from hitl.ask import (RAMP, SessionQuit, TerminalSource, colour_mode, main, pair_image, render_image, render_pair,
-                      visible_width)
+from hitl.ask import main
+from hitl.terminal import SessionQuit, TerminalSource
+from hitl.terminal_view import RAMP, colour_mode, pair_image, render_image, render_pair, visible_width
 from hitl.feedback import Answer, Query
 from hitl.log import ComparisonLog, LogError, LoggedSource
 
@@ -108,7 +109,7 @@ def test_an_invalid_key_changes_nothing_and_shows_a_hint(first_session):
 def test_undo_removes_exactly_the_last_answer_within_a_round(first_session):
     _, steps, _ = first_session
     pos, screen, rows = steps["u"]
-    assert "undone: answer 3 (both) is deleted from the log" in screen
+    assert "undone: answer 3 (both) is taken back" in screen
     assert pos == (3, 6, 1)  # the same pair is asked again
     assert rows == steps["b"][2][:-1] == steps["right-arrow"][2]  # the others untouched, ids and times too
     # at the first pair of a round undo explains itself and deletes nothing
@@ -125,7 +126,7 @@ def test_s_saves_the_pair_as_a_png(first_session):
         assert fh.read(8) == b"\x89PNG\r\n\x1a\n"
     png = cv2.imread(path, cv2.IMREAD_GRAYSCALE)
     with ComparisonLog(tmp / "ada.sqlite") as log:
-        row = log.lookup("Ada/3/seed0", 8, 0)  # the pair on screen when s was pressed
+        row = log.lookup("Ada/3/s0", 8, 0)  # the pair on screen when s was pressed
     assert png.shape == (16 + 224 + 28, 2 * 224 + 3 * 16)
     np.testing.assert_array_equal(png, pair_image(row.left, row.right))
     np.testing.assert_array_equal(png[16:240:8, 16:240:8], 255 - np.round(row.left[0] * 255).astype(np.uint8))
@@ -223,7 +224,7 @@ def test_grey_levels_fall_monotonely_with_ink():
 
 
 def test_half_blocks_show_every_pixel_exactly_in_24_bit_colour():
-    from hitl.ask import grey_levels
+    from hitl.terminal_view import grey_levels
 
     image = np.random.default_rng(5).random((1, 28, 28), np.float32)
     for scale in (1, 2):
@@ -255,10 +256,10 @@ def test_colour_follows_the_terminal():
     assert colour_mode({"TERM": "xterm"}, io.StringIO()) == "none"  # not a terminal
 
 
-def _query(i, k, seed=0):
+def _query(i, k, seed=0, number=0, total=0):
     rng = np.random.default_rng([seed, i, k])
     return Query(rng.random((1, 28, 28), np.float32), rng.random((1, 28, 28), np.float32), "Ada", 3, i,
-                 "Ada/3/seed0", k)
+                 "Ada/3/s0", k, number=number, total=total)
 
 
 def test_each_answer_is_committed_once_as_it_is_given(tmp_path):
@@ -270,7 +271,7 @@ def test_each_answer_is_committed_once_as_it_is_given(tmp_path):
             seen.append(log.count())
             return super().readline()
 
-    src = TerminalSource("Ada", total=4, runs=["Ada/3/seed0"], colour="none", stdin=Watch("l\nright\nb\n"),
+    src = TerminalSource("Ada", colour="none", stdin=Watch("l\nright\nb\n"),
                          stdout=io.StringIO())
     logged = LoggedSource(src, log)
     assert logged.answer_batch([_query(4, k) for k in range(3)]) == [Answer.LEFT, Answer.RIGHT, Answer.BOTH]
@@ -283,7 +284,7 @@ def test_each_answer_is_committed_once_as_it_is_given(tmp_path):
         logged.answer_batch([_query(4, 0, seed=1)])
     # end of input quits with a message saying how to resume; what was answered stays
     with pytest.raises(SessionQuit, match="To resume at answer 4 of 4"):
-        logged.answer_batch([_query(6, 0)])
+        logged.answer_batch([_query(6, 0, number=4, total=4)])
     assert log.count() == 3
 
 
@@ -302,13 +303,13 @@ def test_bad_arguments_give_clear_errors(tmp_path, capsys):
 
 
 def test_the_screen_fits_an_80_by_24_terminal_even_with_help(monkeypatch):
-    from hitl.ask import HELP
+    from hitl.terminal import HELP
 
     monkeypatch.setenv("COLUMNS", "80")
     monkeypatch.setenv("LINES", "24")
     for colour in ("truecolor", "none"):
-        src = TerminalSource("Ada", total=290, colour=colour, stdin=io.StringIO(), stdout=io.StringIO())
-        text = src.screen(_query(510, 9), 10, HELP).replace("\x1b[H\x1b[2J", "").lstrip("\n")
+        src = TerminalSource("Ada", colour=colour, stdin=io.StringIO(), stdout=io.StringIO())
+        text = src.screen(_query(510, 9, number=1, total=290), 10, HELP).replace("\x1b[H\x1b[2J", "").lstrip("\n")
         lines = text.splitlines()[:-1]  # without line mode's input prompt (a terminal reads keys)
         lines = lines[1:] if colour == "none" else lines  # without the rule between plain screens
         assert len(lines) <= 24 and max(visible_width(x) for x in lines) <= 80, colour

@@ -4,7 +4,8 @@ grouped convolution meets the counter's blind spot for groups in the backward pa
 import pytest
 
 from hitl.config import HitlConfig
-from hitl.train import Algorithm2, RunSpec
+from hitl.runs import RunSpec
+from hitl.train import Algorithm2
 from studies.bench import counted_step_flops, iteration_flops
 from tests_support import InkRater
 

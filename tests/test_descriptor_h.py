@@ -7,9 +7,11 @@ import torch
 
 from hitl.config import HitlConfig
 from hitl.preference import DescriptorPreferenceLearner
-from hitl.train import Algorithm2, RunSpec
+from hitl.runs import RunSpec
+from hitl.train import Algorithm2
 from oracles.style import DESCRIPTOR_CLIP, NAMES, descriptors
-from studies.ten_users import StudyConfig, preference_model
+from studies.ten_users.config import StudyConfig
+from studies.ten_users.train import preference_model
 
 
 def ink(images, numerals):

@@ -10,7 +10,7 @@ import torch
 
 from hitl.config import HitlConfig
 from hitl.distributed import RayArmAlgorithm2
-from hitl.train import RunSpec
+from hitl.runs import RunSpec
 from sim.arm import ArmWriter
 from tests_support import InkRater
 
@@ -36,7 +36,7 @@ def _train():
     def watched(i):
         g = copy.deepcopy(algo.G)  # the learner's G when iteration i is collected
         batch = collect(i)
-        record.append((g, {k: v.clone() for k, v in batch.items()}))
+        record.append((g, batch.clone()))
         return batch
 
     algo._collect = watched
@@ -61,9 +61,9 @@ def test_arm_workers_write_what_one_arm_writes_with_the_current_policy(trained):
         for g, batch in record:
             R, N = len(SPECS), CFG.N
             assert batch["z"].shape == (R, N, CFG.z_dim) and batch["action"].shape == (R, N, CFG.N_p, 3)
-            assert batch["image"].shape == (R, N, 1, 28, 28)
+            assert batch["next", "image"].shape == (R, N, 1, 28, 28)
             res = arm.write(batch["action"].reshape(-1, CFG.N_p, 3).numpy())
-            np.testing.assert_array_equal(res.images, batch["image"].reshape(-1, 1, 28, 28).numpy())
+            np.testing.assert_array_equal(res.images, batch["next", "image"].reshape(-1, 1, 28, 28).numpy())
             # each row was written under its own run's G, as it stood at that iteration
             torch.testing.assert_close(batch["loc"], g(batch["z"]).detach())
     finally:
@@ -79,7 +79,7 @@ def test_same_seed_same_numbers(trained):
     algo, record = trained
     again, record2 = _train()
     for (_, a), (_, b) in zip(record, record2):
-        for key in ("z", "action", "image"):
+        for key in ("z", "action", ("next", "image")):
             assert torch.equal(a[key], b[key]), key
     assert again.history == algo.history
 

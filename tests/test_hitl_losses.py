@@ -7,6 +7,7 @@ import torch
 from tensordict import TensorDict
 
 from hitl.config import HitlConfig
+from hitl.policy import make_policy
 from sim.config import ConfigError, from_mapping
 from hitl.feedback import Answer
 from hitl.losses import (DiscriminatorLoss, GeneratorLoss, PreferenceLoss, alpha_schedule, bradley_terry_prob,
@@ -111,17 +112,43 @@ def test_knn_entropy_reward_keeps_runs_apart_and_checks_k():
         knn_entropy_reward(a, k=1)
 
 
-def test_generator_loss_is_reinforce_with_gaussian_log_prob():
+@pytest.mark.parametrize("sigma", [1.0, 0.5])
+def test_generator_loss_is_reinforce_with_the_policy_gaussian_log_prob(sigma):
     G = Generator([3])
+    policy = make_policy(G, runs=1, sigma=sigma)
     z = torch.randn(1, 5, 10)
-    action = G(z).detach() + torch.randn(1, 5, 6, 3)
+    action = G(z).detach() + sigma * torch.randn(1, 5, 6, 3)
     reward = torch.tensor([[1.0, 0.0, 2.0, -1.0, 0.5]])
-    loss = GeneratorLoss(G, sigma=1.0, baseline="none")(TensorDict(z=z, action=action, reward=reward))
-    logp = torch.distributions.Normal(G(z), 1.0).log_prob(action).sum((-1, -2))
+    loss = GeneratorLoss(policy, baseline="none")(TensorDict(z=z, action=action, reward=reward, batch_size=[1, 5]))
+    logp = torch.distributions.Normal(G(z), sigma).log_prob(action).sum((-1, -2))  # eq. 3, Sigma = sigma^2 I
     assert float(loss["loss_generator"]) == pytest.approx(float(-(logp * reward).mean()), rel=1e-6)
-    with_base = GeneratorLoss(G, baseline="mean")(TensorDict(z=z, action=action, reward=reward + 100))
+    with_base = GeneratorLoss(policy, baseline="mean")(TensorDict(z=z, action=action, reward=reward + 100))
     assert float(with_base["loss_generator"]) == pytest.approx(
         float(-(logp * (reward - reward.mean())).mean()), rel=1e-5)  # a constant shift changes nothing
+    # the loss's gradient reaches G through the actor (one policy, one set of weights)
+    loss["loss_generator"].backward()
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in G.parameters())
+
+
+def test_generator_loss_reads_renamed_keys():
+    G = Generator([1])
+    loss = GeneratorLoss(make_policy(G, 1, 1.0), baseline="none")
+    loss.set_keys(reward="r_total", action="xi")
+    z = torch.randn(1, 4, 10)
+    td = TensorDict(z=z, xi=G(z).detach(), r_total=torch.ones(1, 4), batch_size=[1, 4])
+    assert torch.isfinite(loss(td)["loss_generator"])
+    with pytest.raises(KeyError):
+        loss(TensorDict(z=z, action=G(z).detach(), reward=torch.ones(1, 4), batch_size=[1, 4]))
+
+
+def test_the_policy_writes_flat_and_per_run_batches_alike():
+    G = Generator([1, 2])
+    policy = make_policy(G, runs=2, sigma=1.0)
+    z = torch.randn(2, 3, 10)
+    flat = policy.get_dist(TensorDict(z=z.reshape(6, 10), batch_size=[6])).mean
+    per_run = policy.get_dist(TensorDict(z=z, batch_size=[2, 3])).mean
+    torch.testing.assert_close(flat.reshape(2, 3, 6, 3), per_run, rtol=0, atol=0)
+    torch.testing.assert_close(per_run, G(z), rtol=0, atol=0)
 
 
 def test_stacked_runs_equal_single_runs():

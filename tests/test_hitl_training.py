@@ -12,8 +12,9 @@ import torch
 
 from hitl.config import HitlConfig
 from hitl.log import ComparisonLog, LogError, ReplaySource
-from hitl.train import Algorithm2, RunSpec, train_run
-from tests_support import InkRater, crash_config, crash_specs
+from hitl.runs import RunSpec
+from hitl.train import Algorithm2, train_run
+from tests_support import InkRater, checkpointing_config, ink_run_specs
 
 HERE = os.path.dirname(__file__)
 
@@ -83,8 +84,9 @@ def test_same_seed_same_numbers_and_checkpoints_resume(tmp_path):
 
 def test_sigkill_mid_session_loses_no_answer_and_resumes(tmp_path):
     log_path, out = tmp_path / "log.sqlite", tmp_path / "run"
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [HERE, os.environ.get("PYTHONPATH")])))
     proc = subprocess.Popen([sys.executable, os.path.join(HERE, "workers", "resume_worker.py"), str(log_path),
-                             str(out), "0.03"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+                             str(out), "0.03"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)  # tests_support
     deadline = time.time() + 120
     n = 0
     while time.time() < deadline:
@@ -102,20 +104,20 @@ def test_sigkill_mid_session_loses_no_answer_and_resumes(tmp_path):
     with ComparisonLog(log_path) as log:
         before = [(r.id, r.run, r.iteration, r.k, r.answer, r.answered_at) for r in log.answers()]
     assert len(before) >= 30
-    total = crash_config().queries_per_run
+    total = checkpointing_config().queries_per_run
     assert len(before) < total  # killed mid-session
 
     rater = InkRater()
     log = ComparisonLog(log_path)
-    resumed = Algorithm2(crash_specs(), {"ink": rater}, crash_config(), log=log, out_dir=out)
-    assert 0 < resumed.iteration < crash_config().T
+    resumed = Algorithm2(ink_run_specs(), {"ink": rater}, checkpointing_config(), log=log, out_dir=out)
+    assert 0 < resumed.iteration < checkpointing_config().T
     resumed.train()
     after = [(r.id, r.run, r.iteration, r.k, r.answer, r.answered_at) for r in log.answers()]
     assert after[:len(before)] == before  # nothing committed was lost or changed
     assert len(after) == total and len({(r[1], r[2], r[3]) for r in after}) == total
     assert rater.calls == total - len(before)  # committed queries were not asked again
     # and the result is the one an uninterrupted session gives
-    ref = Algorithm2(crash_specs(), {"ink": InkRater()}, crash_config(), log=ComparisonLog(tmp_path / "ref.sqlite")).train()
+    ref = Algorithm2(ink_run_specs(), {"ink": InkRater()}, checkpointing_config(), log=ComparisonLog(tmp_path / "ref.sqlite")).train()
     assert _state_equal(ref.G.state_dict(), resumed.G.state_dict())
     assert _state_equal(ref.pref.net.state_dict(), resumed.pref.net.state_dict())
 
@@ -213,8 +215,7 @@ def test_diversity_fade_hands_the_entropy_weight_to_h():
     algo.cfg.diversity_fade = True
     faded, alpha_f = algo.reward(8, images)
     assert alpha == alpha_f == pytest.approx(4 / 6)
-    from hitl.losses import knn_entropy_reward
-    from hitl.train import _standardize
-    z_ent = _standardize(knn_entropy_reward(images, cfg.diversity_k))
+    from hitl.losses import knn_entropy_reward, standardize_rewards
+    z_ent = standardize_rewards(knn_entropy_reward(images, cfg.diversity_k))
     torch.testing.assert_close(faded[0], constant[0], rtol=0, atol=0)
     torch.testing.assert_close(faded[1] - constant[1], -0.5 * alpha * z_ent[1], rtol=0, atol=1e-6)

@@ -10,7 +10,9 @@ import pytest
 from hitl.config import HitlConfig
 from hitl.feedback import Answer, Query
 from hitl.log import ComparisonLog, LogError
-from studies.ten_users import StudyConfig, main, run_study
+from studies.ten_users.cli import main, run_study
+from studies.ten_users.config import StudyConfig
+from studies.ten_users.plan import GroupJob
 
 REDUCED = dict(users="Ada,Ben", numerals="1", seeds="0,1", samples=32, groups=2, efficiency_users=0,
                permutations=100, progress=False)
@@ -72,9 +74,9 @@ def test_finished_groups_are_not_run_again(ray_study):
     stamps = [(d / "result.json").stat().st_mtime_ns for d in dirs]
 
     def must_not_run(job):  # pragma: no cover - the test fails if it is called
-        raise AssertionError(f"{job['dir']} was run again")
+        raise AssertionError(f"{job.dir} was run again")
 
-    jobs = [dict(dir=str(d), log=str(out / "comparisons.sqlite"), specs=[]) for d in dirs]
+    jobs = [GroupJob(dir=str(d), specs=(), hitl=HitlConfig(), log=str(out / "comparisons.sqlite")) for d in dirs]
     # an unreachable address proves that nothing connects either
     assert run_jobs_on_ray(must_not_run, jobs, "203.0.113.1:1") == [str(d) for d in dirs]
     assert stamps == [(d / "result.json").stat().st_mtime_ns for d in dirs]
@@ -109,7 +111,8 @@ def test_clear_error_without_ray(monkeypatch, tmp_path, capsys):
 
     monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` now raises ImportError
     with pytest.raises(RayNotInstalled, match=r"pip install -e '\.\[ray\]'"):
-        run_jobs_on_ray(lambda job: job["dir"], [dict(dir=str(tmp_path / "g"))], "local")
+        run_jobs_on_ray(lambda job: job.dir, [GroupJob(dir=str(tmp_path / "g"), specs=(), hitl=HitlConfig(),
+                                                       log=str(tmp_path / "log.sqlite"))], "local")
     with pytest.raises(SystemExit):
         main(["--users", "Ada", "--numerals", "1", "--seeds", "0", "--samples", "32", "--groups", "1",
               "--efficiency_users", "0", "--progress", "false", "--ray", "local", "--out", str(tmp_path / "s"),

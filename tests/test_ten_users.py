@@ -13,9 +13,11 @@ import torch
 
 from hitl.config import HitlConfig
 from sim.config import ConfigError
-from hitl.train import RunSpec
+from hitl.runs import RunSpec
 from oracles import load_panel
-from studies.ten_users import StudyConfig, run_study, true_utility_reward
+from studies.ten_users.cli import run_study
+from studies.ten_users.config import StudyConfig
+from studies.ten_users.train import true_utility_reward
 
 REDUCED = dict(users="Ada,Ben,Eve", numerals="1,7", seeds="0,1", samples=300, groups=2,
                efficiency_users=1, efficiency_numerals=1, efficiency_rounds=4, permutations=500, progress=False)

@@ -1,0 +1,95 @@
+"""The ten-user study's options (:class:`StudyConfig`) and the learner's settings they imply."""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+from hitl.config import HitlConfig
+from sim.config import ConfigError
+
+H_MODELS = ("cnn", "descriptors")
+REWARDS = ("learned", "oracle")
+WRITERS = ("fast", "arm")
+
+
+def _int_list(value, what: str) -> list[int]:
+    try:
+        out = [int(x) for x in str(value).replace(" ", "").split(",") if x != ""]
+    except ValueError:
+        raise ConfigError(f"{what} must be comma-separated integers; got {value!r}") from None
+    if not out or len(set(out)) != len(out):
+        raise ConfigError(f"{what} must be distinct integers; got {value!r}")
+    return out
+
+
+@dataclass
+class StudyConfig:
+    panel: str = ""  # panel file (TOML/JSON); "" = the default ten users
+    users: str = ""  # comma-separated names from the panel; "" = all of them
+    numerals: str = "0,1,2,3,4,5,6,7,8,9"
+    seeds: str = "0,1"  # training seeds per run: two give the intra-user noise
+    writer: str = "fast"  # "fast" or "arm": the one owner of the learner's writer (HitlConfig.writer)
+    scale: float = 1.0  # fraction of the paper's T and H (1.0: T=800, H=500)
+    samples: int = 500  # final samples per run for FID (= MNIST images per numeral)
+    groups: int = 2  # runs are trained in this many stacks (it fixes the numbers: keep it to compare)
+    workers: int = 2  # processes training the groups (does not change the numbers)
+    out: str = "runs/ten_users"
+    efficiency_users: int = 3  # users in the query-efficiency experiment (0: skip it)
+    efficiency_numerals: int = 2
+    efficiency_rounds: int = 30  # rounds of K pairs: 30 x 10 = 300 answers
+    permutations: int = 10000
+    human: str = ""  # comma-separated users answered by a person at the terminal (in-process)
+    ray: str = ""  # "local" or a Ray address: fan the training groups out as Ray tasks
+    arm_workers: int = 0  # with --writer arm and --ray: arm workers feeding each group through
+    #                       TorchRL's RayCollector (the learner stays in this process)
+    seed: int = 0  # seed of evaluation sampling and the permutation test
+    reward: str = "learned"  # r^HP from H ("learned") or, an upper-bound ablation, the oracle
+    #                          users' true utilities ("oracle"; H still learns from the answers)
+    h_model: str = "cnn"  # H: the paper's CNN ("cnn") or a Bradley-Terry model linear in style
+    #                       descriptors ("descriptors", oracles.style.descriptors; ours)
+    progress: bool = True
+
+    def __post_init__(self):
+        if self.workers < 1 or self.groups < 1:
+            raise ConfigError(f"workers and groups must be >= 1; got {self.workers}, {self.groups}")
+        if not 0 < self.scale <= 1.0:
+            raise ConfigError(f"scale must lie in (0, 1]; got {self.scale}")
+        if self.writer not in WRITERS:
+            raise ConfigError(f"writer must be one of {', '.join(WRITERS)}; got {self.writer!r}")
+        if self.arm_workers < 0:
+            raise ConfigError(f"arm_workers must be >= 0; got {self.arm_workers}")
+        if self.arm_workers and (self.writer != "arm" or not self.ray):
+            raise ConfigError("arm_workers needs --writer arm and --ray (local or a cluster address)")
+        if self.reward not in REWARDS:
+            raise ConfigError(f"reward must be one of {', '.join(REWARDS)}; got {self.reward!r}")
+        if self.h_model not in H_MODELS:
+            raise ConfigError(f"h_model must be one of {', '.join(H_MODELS)}; got {self.h_model!r}")
+        if self.reward == "oracle" and self.human:
+            raise ConfigError("reward 'oracle' rewards G with the oracle users' true utilities; "
+                              f"a person ({self.human}) has none to read")
+        if self.samples < 16:
+            raise ConfigError(f"samples must be >= 16; got {self.samples}")
+        self.numeral_list()
+        self.seed_list()
+
+    def numeral_list(self) -> list[int]:
+        nums = _int_list(self.numerals, "numerals")
+        if any(not 0 <= n <= 9 for n in nums):
+            raise ConfigError(f"numerals must be distinct integers 0-9; got {self.numerals!r}")
+        return nums
+
+    def seed_list(self) -> list[int]:
+        return _int_list(self.seeds, "seeds")
+
+    def human_list(self) -> list[str]:
+        return [h for h in self.human.split(",") if h]
+
+
+def hitl_config(study: StudyConfig, base: HitlConfig) -> HitlConfig:
+    """The learner's settings for the study: the paper's T and H scaled by ``study.scale``
+    (S, K, N unchanged) and the study's writer (``study.writer`` owns it: a different
+    ``base.writer`` is refused by the command line before it gets here)."""
+    if study.scale == 1.0:
+        return replace(base, writer=study.writer)
+    T = max(int(round(base.T * study.scale)), 2)
+    H = min(int(round(base.H * study.scale)), T - 1)
+    return replace(base, T=T, H=H, writer=study.writer)

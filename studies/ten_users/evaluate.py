@@ -1,0 +1,201 @@
+"""Measuring the study: the groups' writing read back, and every number of the report computed
+from it (:func:`evaluate` -> :class:`Evaluation`), plus the query-efficiency experiment."""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from hitl.config import HitlConfig
+from hitl.runs import RunSpec, run_name
+from studies.ten_users.config import StudyConfig
+from studies.ten_users.plan import RESULT
+from studies.ten_users.train import preference_model
+
+GRADES = ("Poor", "Fair", "Good")
+NOPREF = ""  # the discriminator-only framework's "user" in run names (run_name("", d, s))
+
+
+def load_results(dirs: list[Path]) -> tuple[dict[str, np.ndarray], dict]:
+    """Each run's final writing ``{run: [n, 1, 28, 28]}`` and the groups' metadata."""
+    images, meta = {}, {"h_accuracy": {}, "curves": [], "answers": {}, "seconds": []}
+    for d in dirs:
+        info = json.load(open(d / RESULT))
+        arr = np.load(d / "result.npz")["images"].astype(np.float32) / 255
+        for r, name in enumerate(info["runs"]):
+            images[name] = arr[r][:, None]
+        meta["h_accuracy"].update(info["h_accuracy"])
+        meta["answers"].update(info["answers"])
+        meta["curves"].append(info["curves"])
+        meta["seconds"].append(info["seconds"])
+    return images, meta
+
+
+def query_efficiency(study: StudyConfig, cfg: HitlConfig, users, pools: dict) -> dict:
+    """H's held-out accuracy against the number of answers, random against active selection.
+
+    For each (user, numeral): a pool of the discriminator-only model's final writing, split
+    into a query half and a held-out half; each round (``hitl.preference_round``, as in
+    Algorithm 2) shows K pairs chosen from N images of the query half (at random, or by the
+    disagreement of a 3-member ensemble), trains H (``h_steps`` on all answers) and scores it on
+    held-out pairs the oracle decides."""
+    import torch
+
+    from hitl.preference import PreferenceLearner
+    from hitl.preference_round import Asker, PreferenceRound
+    from sim.seeding import stream_seed
+
+    cases = [(u, n) for u in users for n in pools]
+    if not cases:
+        return {}
+    curves = {}
+    for mode in ("random", "active"):
+        seeds = [stream_seed(study.seed, u.name, n) for u, n in cases]
+        factory = preference_model(study.h_model, 3)
+        learner = (PreferenceLearner(seeds, ensemble=3, lr=cfg.lr_H) if factory is None
+                   else factory(seeds, [RunSpec(f"efficiency/{u.name}/{n}", n, u.name) for u, n in cases]))
+        askers = [Asker(f"efficiency/{mode}/{u.name}/{n}", u.name, n) for u, n in cases]
+        round_ = PreferenceRound(learner, {u.name: u for u in users}, askers, cfg.K, mode, cfg.h_steps, cfg.h_batch)
+        test = []
+        for u, n in cases:
+            x = pools[n]
+            half = len(x) // 2
+            a, b = np.arange(half, len(x) - 1, 2), np.arange(half + 1, len(x), 2)
+            ut = u.utility(x, n)
+            dec = ut[a] != ut[b]
+            test.append((x[a][dec], x[b][dec], (ut[a] > ut[b])[dec]))
+        acc = np.zeros((len(cases), study.efficiency_rounds))
+        for t in range(study.efficiency_rounds):
+            rngs = [np.random.default_rng(stream_seed(study.seed, mode, u.name, n, t)) for u, n in cases]
+            shown = torch.stack([torch.as_tensor(pools[n][rng.choice(len(pools[n]) // 2, cfg.N, replace=False)])
+                                 for (_, n), rng in zip(cases, rngs)])
+            round_(t, shown, rngs, torch.Generator().manual_seed(stream_seed(study.seed, mode, t)))
+            for p in range(len(cases)):
+                acc[p, t] = learner.accuracy(p, *test[p])
+        curves[mode] = acc
+    return {"answers": [(t + 1) * cfg.K for t in range(study.efficiency_rounds)],
+            "random": curves["random"].mean(0).tolist(), "active": curves["active"].mean(0).tolist(),
+            "cases": [f"{u.name}/{n}" for u, n in cases]}
+
+
+@dataclass
+class Evaluation:
+    """Every number of the report (see ``studies.ten_users.report``)."""
+
+    names: list[str]  # the users
+    nums: list[int]
+    seeds: list[int]
+    n: int  # samples per set
+    t3: dict  # (user or "nopref", numeral) -> FID against MNIST, mean over seeds
+    t3_headers: list[str]
+    t3_rows: list[list]
+    kid_rows: list[list]
+    nopref_best: int  # numerals where the discriminator-only model has the smallest FID
+    mats: list[np.ndarray]  # per numeral, FID between every (user, seed) set
+    labels: np.ndarray  # each set's user index
+    inter_user: np.ndarray  # [users, users]: mean FID between users (diagonal: between seeds)
+    perm: dict  # the permutation test of the inter / intra ratio
+    inter_mean: float
+    intra_mean: float
+    per_numeral: list[list]  # [numeral, inter, intra, ratio]
+    win_nopref: dict  # user -> own-model win rate against the discriminator-only model
+    win_matrix: np.ndarray  # [judge, other user]
+    grades: dict  # user -> survey grade
+    survey_counts: dict
+    h_acc: dict  # user -> H's held-out agreement with the true utility
+    efficiency: dict = field(default_factory=dict)
+
+    @property
+    def divergence_ratio(self) -> float:
+        return self.inter_mean / self.intra_mean if self.intra_mean and np.isfinite(self.intra_mean) else float("nan")
+
+
+def evaluate(study: StudyConfig, cfg: HitlConfig, users, images: dict, meta: dict) -> Evaluation:
+    from oracles import survey
+    from sim.datasets import load_digits
+    from studies.divergence import fid_matrix, permutation_test, ratio
+    from studies.metrics import FeatureExtractor, feature_stats, frechet_distance, kid
+
+    data = load_digits()
+    fx = FeatureExtractor.for_digits(data=data, progress=study.progress)
+    nums, seeds, names = study.numeral_list(), study.seed_list(), [u.name for u in users]
+    n = study.samples
+    feats = {k: fx(v[:n]) for k, v in images.items()}
+    rng = np.random.default_rng(study.seed)
+    mnist_feats = {}
+    for d in nums:
+        real = data.of(d)
+        if len(real) < n:
+            raise ValueError(f"only {len(real)} MNIST images of {d}; samples must be <= that for equal counts")
+        mnist_feats[d] = fx(real[rng.choice(len(real), n, replace=False)])
+    mnist_stats = {d: feature_stats(f) for d, f in mnist_feats.items()}
+
+    def fid_mnist(user, d, s):
+        return frechet_distance(*feature_stats(feats[run_name(user, d, s)]), *mnist_stats[d])
+
+    # Table 3: FID against MNIST, mean over seeds
+    t3_rows, t3 = [], {}
+    for d in nums:
+        row = [d]
+        for u in names + [NOPREF]:
+            t3[(u or "nopref", d)] = float(np.mean([fid_mnist(u, d, s) for s in seeds]))
+            row.append(t3[(u or "nopref", d)])
+        t3_rows.append(row)
+    t3_headers = ["Digit", *names, "Without Preference Network"]
+    nopref_best = sum(1 for d in nums if t3[("nopref", d)] <= min(t3[(u, d)] for u in names))
+    kid_rows = [[d] + [float(np.mean([kid(feats[run_name(u, d, s)], mnist_feats[d], seed=study.seed) for s in seeds]))
+                       for u in names + [NOPREF]] for d in nums]
+
+    # divergence: sets (user, seed) per numeral
+    labels = np.array([i for i, _ in enumerate(names) for _ in seeds])
+    mats, inter_user = [], np.zeros((len(names), len(names)))
+    for d in nums:
+        m = fid_matrix([feats[run_name(u, d, s)] for u in names for s in seeds])
+        mats.append(m)
+        k = len(seeds)
+        for i in range(len(names)):
+            for j in range(len(names)):
+                block = m[i * k:(i + 1) * k, j * k:(j + 1) * k]
+                if i == j:  # two seeds of the same user; with one seed there is no intra-user noise
+                    inter_user[i, j] += (block[~np.eye(k, dtype=bool)].mean() if k > 1 else np.nan) / len(nums)
+                else:
+                    inter_user[i, j] += block.mean() / len(nums)
+    perm = permutation_test(mats, labels, study.permutations, seed=study.seed) if len(seeds) > 1 and len(names) > 1 else {}
+    off = ~np.eye(len(names), dtype=bool)
+    inter_mean = float(inter_user[off].mean()) if len(names) > 1 else float("nan")
+    intra_mean = float(np.diag(inter_user).mean()) if len(seeds) > 1 else float("nan")
+
+    # win rates judged by each oracle; survey.  Numeral-major, so that the oracles' perception
+    # cache measures each set of writing once for all ten judges.
+    wins = np.full((len(names), len(names), len(nums)), 0.5)
+    w_nopref = np.zeros((len(names), len(nums)))
+    g_idx = np.zeros((len(names), len(nums)), int)
+    for t, d in enumerate(nums):
+        sets = {v: np.concatenate([images[run_name(v, d, s)] for s in seeds]) for v in names + [NOPREF]}
+        for i, u in enumerate(users):
+            w_nopref[i, t] = u.win_rate(sets[u.name], sets[NOPREF], d)
+            g_idx[i, t] = GRADES.index(survey(u, sets[u.name], sets[NOPREF], d))
+            for j, v in enumerate(names):
+                if i != j:
+                    wins[i, j, t] = u.win_rate(sets[u.name], sets[v], d)
+    # NaN: no decisive comparison for a numeral
+    win_nopref = {u: float(np.nanmean(w_nopref[i])) for i, u in enumerate(names)}
+    grades = {u: GRADES[int(np.median(g_idx[i]))] for i, u in enumerate(names)}
+    win_matrix = np.nanmean(wins, 2)  # NaN: no decisive comparison for that numeral
+    runs_of = {u: [run_name(u, d, s) for d in nums for s in seeds] for u in names}
+    h_acc = {u: float(np.mean([meta["h_accuracy"][r] for r in runs_of[u] if r in meta["h_accuracy"]] or [np.nan]))
+             for u in names}
+
+    # query efficiency on the discriminator-only model's writing
+    eff = {}
+    if study.efficiency_users > 0:
+        pools = {d: images[run_name(NOPREF, d, seeds[0])] for d in nums[:study.efficiency_numerals]}
+        eff = query_efficiency(study, cfg, users[:study.efficiency_users], pools)
+
+    survey_counts = {g: sum(1 for v in grades.values() if v == g) for g in GRADES}
+    per_numeral = [[d, *ratio(m, labels)] for d, m in zip(nums, mats)]  # one seed: intra and ratio NaN
+    return Evaluation(names, nums, seeds, n, t3, t3_headers, t3_rows, kid_rows, nopref_best, mats, labels, inter_user,
+                      perm, inter_mean, intra_mean, per_numeral, win_nopref, win_matrix, grades, survey_counts, h_acc,
+                      eff)

@@ -1,0 +1,141 @@
+"""Training the study's groups: one group in one process (:func:`train_group`), and all the groups
+fanned out over worker processes, Ray tasks, or this process (:func:`run_training`)."""
+from __future__ import annotations
+
+import json
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+
+from hitl.preference import PreferenceModelFactory
+from hitl.runs import RunSpec
+from sim.config import ConfigError
+from studies.ten_users.config import H_MODELS, StudyConfig
+from studies.ten_users.plan import RESULT, GroupJob
+
+HELD_OUT = 400  # held-out writing per run for H's accuracy
+HELD_OUT_SEED = 7919  # its sampling seed, offset from the evaluation seed
+
+
+def true_utility_reward(specs: list[RunSpec], panel: dict):
+    """The upper-bound ablation's r^HP: each preference run's images scored by its oracle
+    user's true utility (what a perfect H would learn), ``[P, n]``."""
+    pref = [s for s in specs if s.preference]
+    missing = sorted({s.user for s in pref if not hasattr(panel.get(s.user), "utility")})
+    if missing:
+        raise ConfigError(f"reward 'oracle' needs oracle users; no utility for: {', '.join(missing)}")
+
+    def reward(images):
+        import torch
+
+        return torch.stack([torch.as_tensor(panel[s.user].utility(images[p].numpy(), s.numeral), dtype=torch.float32)
+                            for p, s in enumerate(pref)])
+    return reward
+
+
+def preference_model(h_model: str, ensemble: int) -> PreferenceModelFactory | None:
+    """The factory Algorithm 2 builds H with (``None``: the paper's CNN).  ``descriptors``: a
+    Bradley-Terry model linear in ``[f, f^2]`` of the style descriptors ``f`` (z units of the
+    numeral's MNIST digits), the realizable case where H reads what the oracles measure but
+    must learn from the answers which way and how much each user cares."""
+    if h_model == "cnn":
+        return None
+    if h_model != "descriptors":
+        raise ConfigError(f"h_model must be one of {', '.join(H_MODELS)}; got {h_model!r}")
+    from hitl.preference import DescriptorPreferenceLearner
+    from oracles.style import descriptors
+
+    def make(seeds, specs):
+        return DescriptorPreferenceLearner(seeds, [s.numeral for s in specs], descriptors, ensemble)
+    return make
+
+
+def held_out_accuracy(algo, specs: list[RunSpec], panel: dict, held) -> dict[str, float]:
+    """H's agreement with its oracle's true utility on pairs of held-out writing the utility
+    decides (consecutive samples paired), per preference run whose user is an oracle."""
+    acc = {}
+    for p, r in enumerate(algo.pref_idx):
+        spec = specs[r]
+        user = panel.get(spec.user)
+        if user is None:
+            continue
+        x = held[r].numpy()
+        u = user.utility(x, spec.numeral)
+        a, b = np.arange(0, len(x), 2), np.arange(1, len(x), 2)
+        decisive = u[a] != u[b]
+        if decisive.any():
+            acc[spec.run] = algo.pref.accuracy(p, x[a][decisive], x[b][decisive], (u[a] > u[b])[decisive])
+    return acc
+
+
+def train_group(job: GroupJob) -> str:
+    """Train one group of runs and write its evaluation artefacts; returns the group folder."""
+    import torch
+
+    torch.set_num_threads(1)
+    from hitl.log import ComparisonLog
+    from hitl.terminal import SessionQuit, TerminalSource
+    from hitl.train import Algorithm2
+    from oracles import load_panel
+
+    gdir = Path(job.dir)
+    done = gdir / RESULT
+    if done.exists():
+        return str(gdir)
+    t0 = time.time()
+    specs, cfg = list(job.specs), job.hitl
+    panel = {u.name: u for u in load_panel(job.panel or None)}
+    sources = dict(panel)
+    for name in job.human:  # a person at this terminal instead of the oracle
+        sources[name] = TerminalSource(name)
+    log = ComparisonLog(job.log)
+    users = {u: sources[u] for u in {s.user for s in specs if s.preference}}
+    bar = job.position if job.progress else False
+    reward_model = true_utility_reward(specs, panel) if job.reward == "oracle" else None
+    h_factory = preference_model(job.h_model, cfg.ensemble)
+    if job.arm_workers:  # arm workers anywhere in the Ray cluster feed this learner
+        from hitl.distributed import RayArmAlgorithm2
+
+        algo = RayArmAlgorithm2(specs, users, cfg, log=log, out_dir=gdir, progress=bar, address=job.ray,
+                                num_workers=job.arm_workers, reward_model=reward_model, preference_model=h_factory)
+    else:
+        algo = Algorithm2(specs, users, cfg, log=log, out_dir=gdir, progress=bar, reward_model=reward_model,
+                          preference_model=h_factory)
+    try:
+        algo.train()
+    except SessionQuit as quit_:  # a person stopped: every answer is in the study's log
+        raise quit_.kept_in(job.log) from None
+    images, _ = algo.sample(job.samples, seed=job.seed)
+    held, _ = algo.sample(HELD_OUT, seed=job.seed + HELD_OUT_SEED)
+    h_acc = held_out_accuracy(algo, specs, panel, held) if algo.pref is not None else {}
+    np.savez_compressed(gdir / "result.npz", images=np.round(images.numpy()[:, :, 0] * 255).astype(np.uint8))
+    curves = {
+        "d_real": [h["d_real"] for h in algo.history], "d_fake": [h["d_fake"] for h in algo.history],
+        "h_accuracy": [(h["iteration"], h["h_accuracy"]) for h in algo.history if "h_accuracy" in h],
+    }
+    json.dump({"runs": job.runs, "h_accuracy": h_acc, "curves": curves,
+               "answers": {s.run: log.count(s.run) for s in specs if s.preference},
+               "seconds": time.time() - t0}, open(gdir / ".result.tmp", "w"))
+    os.replace(gdir / ".result.tmp", done)
+    algo.close()
+    log.close()
+    return str(gdir)
+
+
+def run_training(study: StudyConfig, jobs: list[GroupJob]) -> list[Path]:
+    """Train every group: in this process (a person at the terminal, Ray arm workers, one
+    worker), as Ray tasks (``--ray``), or in ``workers`` spawned processes."""
+    if study.arm_workers or study.human or (not study.ray and (len(jobs) == 1 or study.workers == 1)):
+        # the learners run here, one group after another (a person answers at this terminal;
+        # or the arms run on Ray)
+        return [Path(train_group(j)) for j in jobs]
+    if study.ray:
+        from studies.scale_out import run_jobs_on_ray
+
+        return [Path(p) for p in run_jobs_on_ray(train_group, jobs, study.ray)]
+    with ProcessPoolExecutor(min(len(jobs), study.workers), mp_context=get_context("spawn")) as pool:
+        return [Path(p) for p in pool.map(train_group, jobs)]
