@@ -105,3 +105,18 @@ def test_one_seed_reports_the_inter_user_fid_and_says_why_there_is_no_ratio(tmp_
     assert "needs at least two seeds" in report
     rows = (tmp_path / "one" / "divergence_by_numeral.csv").read_text().splitlines()
     assert float(rows[1].split(",")[1]) == pytest.approx(f["inter_user_fid"])
+
+
+def test_the_writer_has_one_owner_and_a_conflicting_pair_is_refused(tmp_path, capsys):
+    from studies.ten_users.cli import main
+
+    for argv in (["--hitl-writer", "arm"], ["--writer", "arm", "--hitl-writer", "fast"]):
+        with pytest.raises(SystemExit) as exc:
+            main([*argv, "--out", str(tmp_path / "x")])
+        assert exc.value.code == 2 and "conflicts with --writer" in capsys.readouterr().err
+    cfg = tmp_path / "study.toml"
+    cfg.write_text('[study]\nwriter = "fast"\n[hitl]\nwriter = "arm"\n')
+    with pytest.raises(SystemExit) as exc:
+        main(["--config", str(cfg), "--out", str(tmp_path / "y")])
+    assert exc.value.code == 2 and "conflicts with --writer fast" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()  # refused before any work
