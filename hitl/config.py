@@ -107,6 +107,11 @@ class HitlConfig:
         return self.d_batch or max(self.N // self.d_steps, 1)
 
     @property
+    def rounds(self) -> list[int]:
+        """The iterations with a preference round (Algorithm 2, line 6): i > H and i mod S = 0."""
+        return [i for i in range(self.T) if i > self.H and i % self.S == 0]
+
+    @property
     def queries_per_run(self) -> int:
-        """Pairs asked per run: K per round, rounds at i > H with i mod S = 0."""
-        return self.K * len([i for i in range(self.T) if i > self.H and i % self.S == 0])
+        """Pairs asked per run: K per round."""
+        return self.K * len(self.rounds)

@@ -201,9 +201,10 @@ class Algorithm2:
         """Algorithm 1, lines 4-17, for every preference run at once (``hitl.preference_round``)."""
         cfg, idx = self.cfg, self.pref_idx
         rngs = [np.random.default_rng(stream_seed(self.specs[r].seed, self.specs[r].run, i, "pairs")) for r in idx]
-        rounds = [j for j in range(cfg.T) if j > cfg.H and j % cfg.S == 0]
-        return self.preference_round(i, batch[IMAGE][idx], rngs, torch.Generator().manual_seed(stream_seed(cfg.seed, i, "H")),
-                                     trajectories=batch["action"][idx], round_index=rounds.index(i), rounds=len(rounds))
+        fit_generator = torch.Generator().manual_seed(stream_seed(cfg.seed, i, "H"))
+        rounds = cfg.rounds
+        return self.preference_round(i, batch[IMAGE][idx], rngs, fit_generator, trajectories=batch["action"][idx],
+                                     round_index=rounds.index(i), rounds=len(rounds))
 
     # -- the whole loop ------------------------------------------------------------------
     def train(self, until: int | None = None, on_iteration=None) -> "Algorithm2":
