@@ -5,10 +5,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from sim.brush import BrushModel
-from sim.strokes import (STROKE_NAMES, STROKE_TYPES, KanjiVGError, LoopCamera, StrokeTypeError, arc_length,
-                         available, iter_svg_strokes, kanjivg_dir, load_strokes, normalise_centreline,
-                         parse_path, resample, resolve_types, stroke_type)
-from sim.writers import FastWriter
+from sim.strokes.dataset import load_strokes, normalise_centreline
+from sim.strokes.kanjivg import available, iter_svg_strokes, kanjivg_dir
+from sim.strokes.loop_camera import LoopCamera
+from sim.strokes.svg import KanjiVGError, arc_length, parse_path, resample
+from sim.strokes.types import STROKE_NAMES, STROKE_TYPES, StrokeTypeError, resolve_types, stroke_type
+from sim.fast_writer import FastWriter
 
 
 @pytest.fixture(scope="module")
@@ -172,6 +174,13 @@ def test_the_same_seed_gives_the_same_strokes():
     np.testing.assert_array_equal(a.images, b.images)
     assert list(a.sources) == list(b.sources)
     assert list(a.sources) != list(c.sources)
+
+
+def test_a_types_strokes_do_not_depend_on_the_other_types_asked_for():
+    alone = load_strokes(["right_falling"], per_type=30, seed=3)
+    among = load_strokes(["horizontal", "right_falling"], per_type=30, seed=3).of("right_falling")
+    assert list(alone.sources) == list(among.sources)
+    np.testing.assert_array_equal(alone.images, among.images)
 
 
 def test_split_is_stratified_and_disjoint(strokes):

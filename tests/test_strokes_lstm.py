@@ -1,15 +1,18 @@
 """Paper 002's LSTM closed-loop writer: the loop through the camera, the likelihoods, training."""
 import json
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 import torch
 
-from hitl.strokes_lstm import CnnDiscriminator, LstmHyper, StrokeLSTMGAN, gaussian_log_prob
-from sim.strokes import LoopCamera
-from studies import strokes_lstm as study
-from studies import strokes_report
-from studies.strokes_report import direction_fraction, human_direction, prepare
+from hitl.strokes.lstm import CnnDiscriminator, LstmHyper, StrokeLSTMGAN, gaussian_log_prob
+from sim.strokes.loop_camera import LoopCamera
+from studies.strokes import cli as strokes_cli
+from studies.strokes import lstm as study
+from studies.strokes.bench import direction_fraction, human_direction, prepare
+from studies.strokes.training import make_robot
 
 
 @pytest.fixture(scope="module")
@@ -19,7 +22,7 @@ def bench():
 
 
 def _learner(bench, name="vertical_turn_right_hook", k=5, robot=None, **hp):
-    robot = robot or study.make_robot("fast")
+    robot = robot or make_robot("fast")
     return StrokeLSTMGAN(robot, bench.mean_image(name), k, LstmHyper(**hp), seed=0), robot
 
 
@@ -35,7 +38,9 @@ def test_the_loop_closes_through_the_camera(bench):
         written = robot(r.points[:, :i])  # eq. 9: M_0 .. M_{i-1} written by the robot
         np.testing.assert_array_equal(r.inputs[:, i], cam(written.tip_paths))
         np.testing.assert_array_equal(r.frames[:, i - 1], r.inputs[:, i])
-    assert (r.inputs[:, 2].reshape(8, -1).sum(1) > r.inputs[:, 1].reshape(8, -1).sum(1)).all()  # ink grows
+    ink1, ink2 = r.inputs[:, 1].reshape(8, -1).sum(1), r.inputs[:, 2].reshape(8, -1).sum(1)
+    # ink never shrinks, and grows unless the second point lands inside the first one's dot
+    assert (ink2 >= ink1).all() and (ink2 > ink1).mean() > 0.5
     whole = robot(r.points)
     np.testing.assert_array_equal(r.images, whole.images)  # D sees W(.) of the whole stroke (eq. 10)
     # replay the LSTM on the recorded images: the same means, hence the same likelihoods
@@ -106,6 +111,12 @@ def test_default_loops_are_two_for_simple_and_five_for_complex_strokes():
                                                        "vertical_turn_right_hook"}
 
 
+def test_the_study_runs_as_a_module():
+    out = subprocess.run([sys.executable, "-m", "studies.strokes.lstm", "--help"], capture_output=True, text=True,
+                         check=True).stdout
+    assert "python -m studies.strokes.lstm" in out and "--loop_view" in out
+
+
 def test_bad_stroke_type_names_list_the_valid_ones():
     with pytest.raises(study.ConfigError) as err:
         study.StrokesLstmConfig(types="horizontal,hook")
@@ -135,7 +146,7 @@ def test_human_direction_of_real_strokes_and_their_reversals(bench):
 
 def test_same_seed_same_numbers(bench):
     cfg = study.StrokesLstmConfig(types="horizontal", epochs=5, checkpoints=2, n_eval=40, progress=False)
-    robot = study.make_robot("fast")
+    robot = make_robot("fast")
     a = study.train_type(cfg, bench, "horizontal", robot)
     b = study.train_type(cfg, bench, "horizontal", robot)
     assert a["history"] == b["history"]
@@ -149,7 +160,7 @@ def test_training_writes_strokes_of_the_target_type_and_fid_falls(bench, name, k
     cfg = study.StrokesLstmConfig(types=name, epochs=200, lr_g=1e-3, lr_d=2e-4, checkpoints=2, n_eval=100,
                                   progress=False)
     assert cfg.loop_map[name] == k
-    r = study.train_type(cfg, bench, name, study.make_robot("fast"))
+    r = study.train_type(cfg, bench, name, make_robot("fast"))
     first, last = r["checkpoints"][0], r["checkpoints"][-1]
     assert first["accuracy"] < 0.35
     assert last["accuracy"] > 0.7  # chance is 1/6
@@ -158,7 +169,7 @@ def test_training_writes_strokes_of_the_target_type_and_fid_falls(bench, name, k
 
 def test_the_3dof_arm_writes_in_the_loop(bench):
     """``--writer arm``: paper 002's 3-DOF arm (closed-form IK) is the robot in the loop."""
-    robot = study.make_robot("arm", "three_dof")
+    robot = make_robot("arm", "three_dof")
     try:
         gan, _ = _learner(bench, k=2, robot=robot)
         r = gan.rollout(3)
@@ -172,7 +183,7 @@ def test_the_3dof_arm_writes_in_the_loop(bench):
 
 
 def test_study_runs_end_to_end_and_writes_its_report(bench, tmp_path, monkeypatch):
-    monkeypatch.setattr(strokes_report, "prepare", lambda *a, **k: bench)  # start_study reuses the bench
+    monkeypatch.setattr(strokes_cli, "prepare", lambda *a, **k: bench)  # start_study reuses the bench
     cfg = study.StrokesLstmConfig(types="short_left_falling,long_left_falling", epochs=6, checkpoints=2, n_eval=30,
                                   out=str(tmp_path), progress=False)
     f = study.run_study(cfg)

@@ -19,7 +19,7 @@ Generation module (section 2.2, Figure 2, eqs. 1-4, 9, 10, 16):
 * the robot writes ``M_0`` (a dot) at the first loop and the segment ``M_{i-1} -> M_i`` at each
   later one (eq. 9); the camera's image of the board is the next loop's input.  Here the robot
   is any writer (``write(points) -> WriteResult``) and the camera a
-  :class:`sim.strokes.LoopCamera`; the final image is the writer's W(.) output, ``p_k`` (eq. 10).
+  :class:`sim.strokes.loop_camera.LoopCamera`; the final image is the writer's W(.) output, ``p_k`` (eq. 10).
 
 Discriminator (section 2.3, Figure 4): two convolutional layers to 320 features, two fully
 connected layers to one output (the PyTorch MNIST network the figure shows).
@@ -31,8 +31,8 @@ implement the intended eq. 12, ``D_loss = -E[log D(x)] - E[log(1 - D(G(p_0, h_0,
 describe "the occurrence probability of the stroke calculated by multiplying the likelihood
 probabilities of all the trajectory points", whose log is the *sum* of the points'
 log-likelihoods; we implement the sum.  As in paper 001, eq. 13 is written without the sign
-that gradient *ascent* (eq. 15) needs; the loss here is its negative.  ``baseline`` as in
-:mod:`hitl.strokes_gan`.
+that gradient *ascent* (eq. 15) needs; the loss here is its negative.  The baselines, the reward
+and the d-step are :mod:`hitl.strokes.adversarial`'s, shared with paper 001.
 """
 from __future__ import annotations
 
@@ -44,32 +44,27 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from sim.strokes import LoopCamera
-
-BASELINES = ("none", "mean", "normalised")
+from hitl.strokes.adversarial import AdversarialHyper, AdversarialLearner, Written
+from sim.strokes.loop_camera import LoopCamera
 
 
 @dataclass
-class LstmHyper:
-    """Paper 002's sizes (section 2.2) and the optimiser settings."""
+class LstmHyper(AdversarialHyper):
+    """Paper 002's sizes (section 2.2) and the optimiser settings (with ``batch`` and
+    ``baseline`` of :class:`~hitl.strokes.adversarial.AdversarialHyper`)."""
 
     hidden: int = 60  # LSTM hidden units (section 2.2)
     fc_hidden: int = 64  # width of f's first layer (eq. 2: "two-layer full connection")
     t: tuple[float, float, float] = (28.0, 28.0, 4.0)  # eq. 4: the maximum of (x, y, z)
     sigma: float = 1.0  # std of the Gaussian in paper units (eq. 3, see module docstring)
-    batch: int = 64
     lr_g: float = 3e-4
     lr_d: float = 1e-4
-    baseline: str = "normalised"
 
     def __post_init__(self):
-        if self.baseline not in BASELINES:
-            raise ValueError(f"unknown baseline {self.baseline!r}; choose one of {', '.join(BASELINES)}")
+        super().__post_init__()
         if self.sigma <= 0:
             raise ValueError(f"sigma must be positive; got {self.sigma}")
-        for name in ("hidden", "fc_hidden", "batch"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"LstmHyper.{name} must be positive; got {getattr(self, name)}")
+        self.check_positive("hidden", "fc_hidden")
 
 
 class LstmGenerator(nn.Module):
@@ -114,13 +109,13 @@ class CnnDiscriminator(nn.Module):
 
 
 @dataclass
-class Rollout:
-    """One closed-loop generation of ``B`` strokes with ``k`` loops each."""
+class Rollout(Written):
+    """One closed-loop generation of ``B`` strokes with ``k`` loops each: ``points`` ``[B, k, 3]``
+    are the raw samples M_i (paper units, before the writer's clipping), ``images`` W(.) of the
+    whole stroke (the discriminator's input)."""
 
-    points: np.ndarray  # [B, k, 3] raw samples M_i (paper units, before the writer's clipping)
     inputs: np.ndarray  # [B, k, 1, 28, 28] the LSTM's input at each loop: p_0 (blank) .. p_{k-1}
     frames: np.ndarray  # [B, k, 1, 28, 28] the loop camera's image after each loop: p_1 .. p_k
-    images: np.ndarray  # [B, 1, 28, 28] W(.) of the whole stroke: the discriminator's input
     tip_paths: np.ndarray  # [B, M, 3] the pen tip's path for the whole stroke
     log_prob: torch.Tensor  # [B] sum over loops of log N(M_i | t mu_i, sigma^2 I) (eq. 13)
 
@@ -131,7 +126,7 @@ def gaussian_log_prob(x: torch.Tensor, mean: torch.Tensor, sigma: float) -> torc
     return -0.5 * ((x - mean) ** 2).sum(-1) / sigma ** 2 - d * (math.log(sigma) + 0.5 * math.log(2 * math.pi))
 
 
-class StrokeLSTMGAN:
+class StrokeLSTMGAN(AdversarialLearner):
     """LSTM generator, CNN discriminator and their optimisers for one stroke type.
 
     ``write(points [B, n, 3]) -> WriteResult`` is the robot (any number of points ``n``);
@@ -142,17 +137,11 @@ class StrokeLSTMGAN:
                  camera: LoopCamera | None = None, seed: int = 0):
         if k < 1:
             raise ValueError(f"the number of loops k must be at least 1; got {k}")
-        self.hp = hp or LstmHyper()
-        self.write = write
+        hp = hp or LstmHyper()
         self.k = k
         self.camera = camera or LoopCamera()
         self.mean_image = torch.as_tensor(np.asarray(mean_image, np.float32)).reshape(784)
-        torch.manual_seed(seed)
-        self.gen = torch.Generator().manual_seed(seed + 1)
-        self.G = LstmGenerator(self.hp)
-        self.D = CnnDiscriminator()
-        self.opt_g = torch.optim.Adam(self.G.parameters(), lr=self.hp.lr_g)
-        self.opt_d = torch.optim.Adam(self.D.parameters(), lr=self.hp.lr_d, betas=(0.5, 0.999))
+        super().__init__(write, hp, seed, lambda: LstmGenerator(hp), CnnDiscriminator)
 
     def noise(self, n: int, gen: torch.Generator | None = None) -> torch.Tensor:
         """c_0's random 28x28 vector, standard normal."""
@@ -184,46 +173,19 @@ class StrokeLSTMGAN:
                 frames.append(frame)
                 p = torch.as_tensor(frame)
             log_prob = torch.stack(logp, 1).sum(1)
-        return Rollout(np.stack(points, 1).astype(np.float32), np.stack(inputs, 1), np.stack(frames, 1),
-                       np.asarray(res.images, np.float32), res.tip_paths, log_prob)
-
-    @torch.no_grad()
-    def reward(self, images) -> torch.Tensor:
-        """D(G(p_0, h_0, c_0)) in (0, 1)."""
-        return torch.sigmoid(self.D(torch.as_tensor(images)))
+        return Rollout(points=np.stack(points, 1).astype(np.float32), images=np.asarray(res.images, np.float32),
+                       inputs=np.stack(inputs, 1), frames=np.stack(frames, 1), tip_paths=res.tip_paths,
+                       log_prob=log_prob)
 
     def g_step(self) -> dict:
-        """One g-step: a batch of closed-loop rollouts, rewards from D, eq. 15 update."""
+        """One g-step: a batch of closed-loop rollouts, rewards D(G(p_0, h_0, c_0)), eq. 15 update."""
         r = self.rollout(self.hp.batch, grad=True)
         rew = self.reward(r.images)
-        if self.hp.baseline == "none":
-            adv = rew
-        elif self.hp.baseline == "mean":
-            adv = rew - rew.mean()
-        else:
-            adv = (rew - rew.mean()) / (rew.std() + 1e-6)
-        loss = -(r.log_prob * adv).mean()  # minus eq. 13 (ascent, eqs. 14-15)
-        self.opt_g.zero_grad()
-        loss.backward()
-        self.opt_g.step()
-        return {"reward": float(rew.mean()), "g_loss": float(loss.detach())}
+        return self.ascend(self.reinforce_loss(rew, r.log_prob), rew)  # minus eq. 13 (ascent, eqs. 14-15)
 
-    def d_loss(self, real: torch.Tensor, fake: torch.Tensor):
-        """Eq. 12 (as intended, see the module docstring), from logits."""
-        lr, lf = self.D(real), self.D(fake)
-        loss = F.binary_cross_entropy_with_logits(lr, torch.ones_like(lr)) + \
-            F.binary_cross_entropy_with_logits(lf, torch.zeros_like(lf))
-        return loss, torch.sigmoid(lr).mean(), torch.sigmoid(lf).mean()
-
-    def d_step(self, real: torch.Tensor) -> dict:
-        """One d-step (Algorithm 1 lines 12-13): fresh strokes, as many as the real images."""
-        fake = torch.as_tensor(self.rollout(len(real)).images)
-        loss, d_real, d_fake = self.d_loss(real, fake)
-        self.opt_d.zero_grad()
-        loss.backward()
-        self.opt_d.step()
-        return {"d_loss": float(loss.detach()), "d_real": float(d_real.detach()),
-                "d_fake": float(d_fake.detach())}
+    def fakes(self, n: int) -> torch.Tensor:
+        """The d-step's fakes (Algorithm 1 lines 12-13, eq. 12 as intended): ``n`` fresh strokes."""
+        return torch.as_tensor(self.rollout(n).images)
 
     @torch.no_grad()
     def generate(self, n: int, gen: torch.Generator | None = None) -> Rollout:

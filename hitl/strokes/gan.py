@@ -14,15 +14,12 @@
   ``E[grad log prod_i G(z)_i * D(W(G(z)))]`` (eq. 9), where ``G(z)_i`` is the probability of the
   i-th point (its sampled position and its sampled width).  Eq. 7 is written as a loss without
   its sign; minimising it would *lower* the reward, so the loss here is its negative, as
-  eqs. 8-10 (gradient ascent on J) intend.  ``baseline="none"`` is eq. 9 literally;
-  ``"mean"`` subtracts the batch's mean reward (REINFORCE with a baseline: the same gradient in
-  expectation, less variance); ``"normalised"`` (the default) also divides by the batch's
-  standard deviation, which keeps the step size steady when D grows confident and every reward
-  shrinks towards 0 (with the raw reward G then learns almost nothing, and at a low learning
-  rate it stalls altogether).
+  eqs. 8-10 (gradient ascent on J) intend.  ``baseline="none"`` is eq. 9 literally; the other
+  baselines and the d-step are :mod:`hitl.strokes.adversarial`'s, shared with paper 002.
 
-The learner sees the robot only through ``write``: trajectories ``[B, T_N, 3]`` in, images
-``[B, 1, 28, 28]`` out (any :class:`sim.writers.Writer`).
+The learner sees the robot only through ``write``: trajectories ``[B, T_N, 3]`` in, a
+:class:`~sim.writer.WriteResult` out (any :class:`sim.writer.Writer`'s ``write``), whose images
+``[B, 1, 28, 28]`` are what D sees.
 """
 from __future__ import annotations
 
@@ -33,32 +30,28 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from hitl.strokes.adversarial import AdversarialHyper, AdversarialLearner, Written
+from sim.seeding import torch_generator
 from sim.trajectory import P_MAX
-
-BASELINES = ("none", "mean", "normalised")
 
 
 @dataclass
-class GanHyper:
-    """Paper 001's sizes (sections II-B, II-C, III) and the optimiser settings."""
+class GanHyper(AdversarialHyper):
+    """Paper 001's sizes (sections II-B, II-C, III) and the optimiser settings (with ``batch``
+    and ``baseline`` of :class:`~hitl.strokes.adversarial.AdversarialHyper`)."""
 
     Z: int = 128  # noise dimension (section II-C)
     T_N: int = 5  # trajectory points (section II-C)
     R_N: int = 20  # width levels (eq. 1)
     K: int = 784  # pixel positions of the 28x28 frame (eq. 2)
     d_hidden: int = 128  # D: 784-128-1 (section II-B)
-    batch: int = 64  # strokes per g-step; fake images per d-step equal the real ones
     lr_g: float = 5e-4  # Adam (section II-D names Adam and RMSprop)
     lr_d: float = 2e-4
-    baseline: str = "normalised"
     entropy_bonus: float = 0.0  # 0 = the paper's objective
 
     def __post_init__(self):
-        if self.baseline not in BASELINES:
-            raise ValueError(f"unknown baseline {self.baseline!r}; choose one of {', '.join(BASELINES)}")
-        for name in ("Z", "T_N", "R_N", "d_hidden", "batch"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"GanHyper.{name} must be positive; got {getattr(self, name)}")
+        super().__post_init__()
+        self.check_positive("Z", "T_N", "R_N", "d_hidden")
         if self.K != 784:
             raise ValueError("K is the 784 pixel positions of the 28x28 frame (eq. 2)")
 
@@ -119,19 +112,14 @@ class Sample:
     trajectory: np.ndarray  # [B, T_N, 3] (x, y, pressure) for the robot
 
 
-class StrokeGAN:
+class StrokeGAN(AdversarialLearner):
     """G, D and their optimisers for one stroke type; ``write`` is the robot plus W(.)."""
 
     def __init__(self, write, hp: GanHyper | None = None, seed: int = 0):
-        self.hp = hp or GanHyper()
-        self.write = write
-        torch.manual_seed(seed)
-        self.gen = torch.Generator().manual_seed(seed + 1)
-        self.G = StrokeGenerator(self.hp)
-        self.D = StrokeDiscriminator(self.hp.d_hidden)
+        hp = hp or GanHyper()
         # fused Adam: one kernel over G's 2.6 M parameters (about 5x the default on CPU)
-        self.opt_g = torch.optim.Adam(self.G.parameters(), lr=self.hp.lr_g, fused=True)
-        self.opt_d = torch.optim.Adam(self.D.parameters(), lr=self.hp.lr_d, betas=(0.5, 0.999), fused=True)
+        super().__init__(write, hp, seed, lambda: StrokeGenerator(hp), lambda: StrokeDiscriminator(hp.d_hidden),
+                         fused=True)
 
     def noise(self, n: int, gen: torch.Generator | None = None) -> torch.Tensor:
         """Z uniform in [-1, 1] (section III)."""
@@ -173,54 +161,28 @@ class StrokeGAN:
     @torch.no_grad()
     def entropy(self, n: int = 256) -> float:
         """Mean entropy (nats) of G's softmaxes per stroke: how diverse its writing still is."""
-        z = self.noise(n, torch.Generator().manual_seed(0))  # not the training stream
+        z = self.noise(n, torch_generator("entropy probe"))  # the same noise always, not the training stream
         return float(self._entropy(*self.G(z)).mean())
 
     def images(self, trajectory: np.ndarray) -> torch.Tensor:
-        return torch.as_tensor(np.asarray(self.write(trajectory), dtype=np.float32))
-
-    @torch.no_grad()
-    def reward(self, images: torch.Tensor) -> torch.Tensor:
-        """D(W(G(z))) in (0, 1): the reward of a written stroke (section II-A)."""
-        return torch.sigmoid(self.D(images))
+        """W(.) of the strokes the robot writes along ``trajectory`` ``[B, T_N, 3]``."""
+        return torch.as_tensor(np.asarray(self.write(trajectory).images, dtype=np.float32))
 
     def g_step(self) -> dict:
-        """One g-step (Algorithm 1 lines 4-13): sample, write, reward by D, eq. 10 update."""
+        """One g-step (Algorithm 1 lines 4-13): sample, write, reward by D(W(G(z))), eq. 10 update."""
         s, pos_logits, wid_logits = self._draw(self.noise(self.hp.batch))
-        imgs = self.images(s.trajectory)
-        r = self.reward(imgs)
-        if self.hp.baseline == "none":
-            adv = r
-        elif self.hp.baseline == "mean":
-            adv = r - r.mean()
-        else:
-            adv = (r - r.mean()) / (r.std() + 1e-6)
-        loss = -(self._log_prob(s, pos_logits, wid_logits) * adv).mean()  # minus eq. 7 (eqs. 8-10)
+        r = self.reward(self.images(s.trajectory))
+        loss = self.reinforce_loss(r, self._log_prob(s, pos_logits, wid_logits))  # minus eq. 7 (eqs. 8-10)
         if self.hp.entropy_bonus:
             loss = loss - self.hp.entropy_bonus * self._entropy(pos_logits, wid_logits).mean()
-        self.opt_g.zero_grad()
-        loss.backward()
-        self.opt_g.step()
-        return {"reward": float(r.mean()), "g_loss": float(loss.detach())}
+        return self.ascend(loss, r)
 
-    def d_loss(self, real: torch.Tensor, fake: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Eq. 6: ``-E[log D(x)] - E[log(1 - D(W(G(z))))]``, from logits (stable form)."""
-        lr, lf = self.D(real), self.D(fake)
-        loss = F.binary_cross_entropy_with_logits(lr, torch.ones_like(lr)) + \
-            F.binary_cross_entropy_with_logits(lf, torch.zeros_like(lf))
-        return loss, torch.sigmoid(lr).mean(), torch.sigmoid(lf).mean()
-
-    def d_step(self, real: torch.Tensor) -> dict:
-        """One d-step (Algorithm 1 lines 16-17): as many fresh fakes as real images, eq. 6."""
-        fake = self.images(self.sample(len(real)).trajectory)
-        loss, d_real, d_fake = self.d_loss(real, fake)
-        self.opt_d.zero_grad()
-        loss.backward()
-        self.opt_d.step()
-        return {"d_loss": float(loss.detach()), "d_real": float(d_real.detach()), "d_fake": float(d_fake.detach())}
+    def fakes(self, n: int) -> torch.Tensor:
+        """The d-step's fakes (Algorithm 1 lines 16-17, eq. 6): ``n`` fresh strokes."""
+        return self.images(self.sample(n).trajectory)
 
     @torch.no_grad()
-    def generate(self, n: int, gen: torch.Generator | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """``n`` strokes from the current G: (trajectories ``[n, T_N, 3]``, images ``[n, 1, 28, 28]``)."""
+    def generate(self, n: int, gen: torch.Generator | None = None) -> Written:
+        """``n`` strokes from the current G: trajectories ``[n, T_N, 3]`` and images ``[n, 1, 28, 28]``."""
         s = self.sample(n, gen=gen)
-        return s.trajectory, self.images(s.trajectory).numpy()
+        return Written(s.trajectory, self.images(s.trajectory).numpy())

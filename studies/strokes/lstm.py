@@ -1,0 +1,199 @@
+"""Paper 002, end to end: an LSTM writes Chinese strokes point by point, watching the board.
+
+``python -m studies.strokes.lstm [--out runs/strokes_lstm] [--seed 0] [--writer fast|arm]``
+
+For each stroke type, one LSTM generator and one CNN discriminator (``hitl.strokes.lstm``) are
+trained by Algorithm 1 of paper 002: per epoch one g-step (``k`` loops of: the LSTM reads the
+image written so far, a point is drawn from the Gaussian around its output, the robot writes the
+segment to it, the camera images the board; then D scores the whole stroke and the
+log-likelihoods of the ``k`` points are pushed up in proportion, eqs. 13-15) and one d-step
+(eq. 12), in the loop both strokes studies share (``studies.strokes.training``).  ``k = 2``
+loops for the simple strokes, 5 for the complex ones (section 2.2; which is which is not listed
+in the paper: here the straight strokes horizontal, short left-falling and right-falling are
+simple, the turning or curving ones complex; ``--loops`` changes it).
+
+The robot is the fast writer, or with ``--writer arm`` paper 002's 3-DOF arm in pybullet
+(closed-form inverse kinematics, eqs. 5-8, ``sim.kinematics``), which writes every loop's
+segment in the physics simulation (about 20x slower than the fast writer; use fewer epochs).
+
+Scale: paper 002 does not give its number of epochs (paper 001, its predecessor, trains 5,000 to
+18,000 per type); the default, 600 epochs per type at batch 64, runs in a few minutes on two CPU
+cores.
+
+Report (``out/``): ``report.md``; ``summary.csv`` (per type: FID untrained / early / middle /
+final against held-out real strokes, the real-vs-real floor, KID, the fraction of final strokes
+classified as their type, D's final outputs, and the fraction written in the human direction);
+``checkpoints.csv``; ``history.csv``; figures ``loops.png`` (Fig. 6: the image after each loop,
+early / middle / final stage), ``stages.png``, ``discriminator.png`` (Fig. 7),
+``final_samples.png`` (Fig. 8: ten final strokes per type next to real ones), ``fid.png``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from hitl.strokes.lstm import LstmHyper, StrokeLSTMGAN
+from sim.config import ConfigError
+from sim.strokes.loop_camera import LoopCamera
+from sim.strokes.types import STROKE_NAMES, StrokeTypeError, stroke_type
+from studies.strokes.bench import StrokeBench
+from studies.strokes.cli import cli, run_stroke_study, type_line
+from studies.strokes.config import StrokeStudyConfig
+from studies.strokes.report import (STAGES, FigureTitles, findings, mean_accuracy, pad_columns,
+                                    save_common_figures, save_panels, scores, write_report)
+from studies.strokes.training import make_robot, train_stroke_type
+
+DEFAULT_LOOPS = ("horizontal:2,short_left_falling:2,right_falling:2,"
+                 "horizontal_left_falling:5,long_left_falling:5,vertical_turn_right_hook:5")
+
+
+def parse_loops(spec: str) -> dict[str, int]:
+    """``"name:k,name:k"`` -> loops per stroke type; every type must be given."""
+    out = {}
+    for part in [p for p in spec.split(",") if p.strip()]:
+        if ":" not in part:
+            raise ConfigError(f"loops entry {part!r} must look like 'stroke_type:k'")
+        name, k = part.rsplit(":", 1)
+        try:
+            kind = stroke_type(name)
+        except StrokeTypeError as exc:
+            raise ConfigError(str(exc)) from None
+        try:
+            out[kind.name] = int(k)
+        except ValueError:
+            raise ConfigError(f"loops for {kind.name} must be an integer; got {k!r}") from None
+        if out[kind.name] < 1:
+            raise ConfigError(f"loops for {kind.name} must be >= 1; got {k}")
+    missing = [n for n in STROKE_NAMES if n not in out]
+    if missing:
+        raise ConfigError(f"loops spec lacks {', '.join(missing)}")
+    return out
+
+
+@dataclass
+class StrokesLstmConfig(StrokeStudyConfig):
+    """Paper 002's study (with the settings both strokes studies share, :class:`StrokeStudyConfig`)."""
+
+    hidden: int = 60  # LSTM hidden units (section 2.2)
+    fc_hidden: int = 64  # f's first layer (eq. 2)
+    loops: str = DEFAULT_LOOPS  # k per type: 2 simple, 5 complex (section 2.2)
+    sigma: float = 1.0  # Gaussian std in paper units (eqs. 3-4, identity covariance)
+    t_z: float = 4.0  # eq. 4's t = (28, 28, t_z): the largest brush press
+    lr_g: float = 3e-4
+    lr_d: float = 1e-4
+    epochs: int = 600  # per stroke type
+    loop_view: str = "frame"  # the loop camera: "frame" (fixed board frame) or "trimmed" (W)
+    loop_threshold: float = 0.5  # binarise the loop image (section 3.2); <= 0: keep grey levels
+    arm: str = "three_dof"  # with writer="arm": paper 002's 3-DOF arm
+    out: str = "runs/strokes_lstm"
+
+    def __post_init__(self):
+        super().__post_init__()
+        self.loop_map = parse_loops(self.loops)
+        if self.loop_view not in LoopCamera.VIEWS:
+            raise ConfigError(f"loop_view must be one of {', '.join(LoopCamera.VIEWS)}; got {self.loop_view!r}")
+        self.check_positive("hidden", "fc_hidden", "epochs")
+        if self.sigma <= 0 or self.t_z <= 0:
+            raise ConfigError(f"sigma and t_z must be positive; got {self.sigma}, {self.t_z}")
+
+    def epochs_for(self, name: str) -> int:
+        return self.epochs
+
+    def hyper(self) -> LstmHyper:
+        return LstmHyper(hidden=self.hidden, fc_hidden=self.fc_hidden, t=(28.0, 28.0, self.t_z), sigma=self.sigma,
+                         batch=self.N, lr_g=self.lr_g, lr_d=self.lr_d, baseline=self.baseline)
+
+    def camera(self) -> LoopCamera:
+        return LoopCamera(view=self.loop_view, threshold=self.loop_threshold if self.loop_threshold > 0 else None)
+
+
+def robot_for(cfg: StrokesLstmConfig):
+    """The robot in the loop: the fast writer, or paper 002's 3-DOF arm (``sim.arm``, eqs. 5-8)."""
+    return make_robot(cfg.writer, cfg.arm)
+
+
+def train_type(cfg: StrokesLstmConfig, bench: StrokeBench, name: str, robot, bar=None) -> dict:
+    """Algorithm 1 of paper 002 for one stroke type, with evaluations at the checkpoints."""
+    k = cfg.loop_map[name]
+    r = train_stroke_type(cfg, bench, name, lambda seed: StrokeLSTMGAN(robot, bench.mean_image(name), k, cfg.hyper(),
+                                                                        camera=cfg.camera(), seed=seed), bar)
+    return {**r, "k": k}
+
+
+def summarise(cfg: StrokesLstmConfig, bench: StrokeBench, results: list[dict]) -> list[dict]:
+    return [{"stroke_type": r["name"], "loops_k": r["k"], "epochs": r["epochs"],
+             **scores(cfg, bench, r, "human_direction_final"), "seconds": r["seconds"]} for r in results]
+
+
+FIGURES = FigureTitles(
+    stages="Written strokes at the early, middle and final stage (rows)",
+    discriminator="Paper 002 Fig. 7: the discriminator over training", d_loss="D loss (eq. 12)",
+    final_samples="Paper 002 Fig. 8: real (top row) and final written strokes (bottom)")
+
+
+def loop_images(rollout) -> np.ndarray:
+    """Three strokes' boards after each loop, then their W(.) images: ``[3, k + 1, 28, 28]``."""
+    return np.concatenate([rollout.frames[:3, :, 0], rollout.images[:3]], 1)
+
+
+def report(cfg: StrokesLstmConfig, bench: StrokeBench, results: list[dict], wall: float) -> dict:
+    out = Path(cfg.out)
+    summary = summarise(cfg, bench, results)
+    width = max(r["k"] for r in results) + 1
+    loop_panels = {}
+    for r in results:
+        for s in STAGES:
+            loop_panels[f"{r['name']} ({s})"] = pad_columns(loop_images(r["stages"][s]), width)
+    save_panels(out / "loops.png", loop_panels,
+                "Paper 002 Fig. 6: the board after each loop (columns), then the W(.) image given to D",
+                ncols=3)
+    save_common_figures(out, bench, results, summary, FIGURES)
+    mean_acc = mean_accuracy(summary)
+    mean_dir = float(np.nanmean([s["human_direction_final"] for s in summary]))
+    writer = f"`{cfg.writer}`" + (f" ({cfg.arm}, closed-form IK)" if cfg.writer == "arm" else "")
+    head = [
+        "# Paper 002: LSTM closed-loop writer, six basic strokes", "",
+        f"Writer: {writer}; loop camera: `{cfg.loop_view}`; seed {cfg.seed}; {cfg.epochs} epochs per type, "
+        f"batch N = {cfg.N}; wall time {wall:.0f} s.",
+        f"Real strokes: {cfg.per_type} per type, 3/4 for D, 1/4 held out for FID. The FID judge "
+        f"(stroke-type classifier, seed {cfg.judge_seed}) classifies {100 * bench.judge_accuracy():.1f}% "
+        "of held-out real strokes correctly.", "",
+        f"FID: {cfg.n_eval} written vs {cfg.n_eval} held-out real strokes of the type, in the judge's feature "
+        "space (`fid_real_vs_real`: the floor).  `accuracy_final`: fraction of final strokes classified as "
+        "their type (chance 1/6); `empty_final`: fraction with no ink at all (every point lifted).  "
+        "`human_direction_final`: fraction of final strokes whose first pen-down "
+        "point lies nearer the human start point (the mean start of the type's KanjiVG strokes, in the "
+        "normalised frame) than their last one does, i.e. written in the human direction; paper 002 "
+        "reports this only in words (\"some\").  For a straight 2-loop stroke chance is 1/2.", "",
+    ]
+    closing = (f"Mean accuracy of the final strokes: {100 * mean_acc:.1f}% (chance 16.7%); mean fraction written "
+               f"in the human direction: {100 * mean_dir:.1f}%.")
+    notes = ("Notes: eqs. 11-12 print `sigmoid` where the GAN loss has `log`, eqs. 13-14 a product of "
+             "log-likelihoods where the text means the log of their product (a sum); eq. 4's covariance is read "
+             "in paper units (std `sigma`), see `hitl/strokes/lstm.py`.  The loop image is the fixed board frame "
+             "(`loop_view = frame`) so that the LSTM sees where the pen is; D sees W(.) of the stroke, as the real "
+             "strokes are.")
+    found = findings(cfg, bench, summary, wall, mean_human_direction_final=mean_dir)
+    return write_report(out, found, head, closing, ["loops", "stages", "discriminator", "final_samples", "fid"], notes)
+
+
+def run_study(cfg: StrokesLstmConfig) -> dict:
+    return run_stroke_study(cfg, "paper 002 LSTM", robot_for, train_type, report)
+
+
+def summary_lines(f: dict) -> list[str]:
+    """What the command line prints: a line per type (with its loops and writing direction), then the means."""
+    lines = [type_line(s, f" k={s['loops_k']}", f"  human direction {s['human_direction_final']:.2f}")
+             for s in f["summary"]]
+    return lines + [f"  mean accuracy {f['mean_accuracy_final']:.3f}, "
+                    f"mean human direction {f['mean_human_direction_final']:.3f}"]
+
+
+def main(argv=None):
+    cli(argv, "python -m studies.strokes.lstm", __doc__, StrokesLstmConfig, "strokes_lstm", run_study, summary_lines)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,146 @@
+"""The training loop both strokes studies run: Algorithm 1 of papers 001 and 002, one stroke type
+at a time, evaluated at checkpoints.
+
+* :class:`PrefixWriter` and :func:`make_robot`: the robot, a writer for any number of points;
+* :func:`stage_points` and :func:`stages`: when the written strokes are evaluated, and which of
+  those evaluations are the papers' early, middle and final stages;
+* :func:`train_stroke_type`: one learner (:mod:`hitl.strokes`) trained on one type: per epoch
+  ``g_steps`` g-steps and ``d_steps`` d-steps on real strokes drawn from the bench, the written
+  strokes scored at every checkpoint (FID, KID, judge accuracy, writing direction);
+* :func:`train_types`: every type in order under one progress bar.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import torch
+
+from sim.config import ConfigError
+from sim.seeding import stream_seed, torch_generator
+from sim.writers import make_writer
+from studies.strokes.bench import StrokeBench, direction_fraction
+
+HISTORY = ("iteration", "d_loss", "d_real", "d_fake", "reward")  # history.csv's columns, per epoch
+
+
+class PrefixWriter:
+    """The robot: writes ``[B, n, 3]`` for any ``n`` (one writer per length, made on first use, so
+    the arm writer's point-count check stays intact); returns the writer's ``WriteResult``."""
+
+    def __init__(self, name: str, **kwargs):
+        self.name = name
+        self.kwargs = kwargs
+        self.writers = {}
+
+    def __call__(self, xi):
+        n = int(np.asarray(xi).shape[1])
+        if n not in self.writers:
+            self.writers[n] = make_writer(self.name, n_points=n, **self.kwargs)
+        return self.writers[n].write(xi)
+
+    def close(self):
+        for w in self.writers.values():
+            w.close()
+        self.writers.clear()
+
+
+def make_robot(writer: str, arm: str = "three_dof", probe_points: int = 1) -> PrefixWriter:
+    """The fast writer, or a pybullet arm by name (``sim.arm``: paper 001's ``writer4``, paper
+    002's ``three_dof`` with its closed-form IK, eqs. 5-8); an arm writes one stroke of
+    ``probe_points`` points at once, so that a missing arm fails now, not mid-training."""
+    if writer == "fast":
+        return PrefixWriter("fast")
+    try:
+        from sim.arm import ArmWriter  # noqa: F401  (pybullet, and the arm's module)
+        from sim.kinematics import ThreeDofArm  # noqa: F401
+    except ImportError as exc:
+        raise ConfigError(f"writer 'arm' needs sim.arm and sim.kinematics: {exc}") from None
+    robot = PrefixWriter("arm", arm=arm)
+    robot(np.full((1, probe_points, 3), 14.0, np.float32))
+    return robot
+
+
+def stage_points(epochs: int, checkpoints: int) -> list[int]:
+    """Iterations at which the written strokes are evaluated: 0 and ``checkpoints`` even steps."""
+    return sorted({0, *[int(round(epochs * (i + 1) / checkpoints)) for i in range(checkpoints)]})
+
+
+def stages(epochs: int, checkpoints: int) -> dict[str, int]:
+    """Early, middle and final stage (papers' Figs. 4 and 6): the first checkpoint after the
+    start, the one nearest half-way, the last."""
+    pts = [p for p in stage_points(epochs, checkpoints) if p > 0]
+    if not pts:
+        return {"early": 0, "middle": 0, "final": 0}
+    mid = min(pts, key=lambda p: abs(p - epochs / 2))
+    return {"early": pts[0], "middle": mid, "final": pts[-1]}
+
+
+def train_stroke_type(cfg, bench: StrokeBench, name: str, make_learner, bar=None, extras=None) -> dict:
+    """Algorithm 1 (papers 001 and 002) for the stroke type ``name``, evaluated at the checkpoints.
+
+    ``make_learner(seed)`` builds the learner (a :class:`hitl.strokes.adversarial.AdversarialLearner`)
+    from its seed; ``cfg`` is a :class:`~studies.strokes.config.StrokeStudyConfig`.  Every random
+    stream is :func:`sim.seeding.stream_seed`'s of ``(cfg.seed, name, role)``, so a type's numbers
+    are the same whether or not the other types are run.  Every checkpoint writes the same
+    ``cfg.n_eval`` strokes' worth of noise (its own stream, never the training one).
+
+    Returns the type's history (per epoch), checkpoints (scores), the written strokes
+    (:class:`~hitl.strokes.adversarial.Written`) at each stage and ``final`` (the final stage's),
+    and ``extras(learner)``'s entries, if given, measured on the trained learner."""
+    learner = make_learner(stream_seed(cfg.seed, name, "learner"))
+    real = torch.as_tensor(bench.real(name))
+    pick = torch_generator(cfg.seed, name, "real batches")  # which real images each d-step sees
+    reference = stream_seed(cfg.seed, name, "reference strokes")  # FID's held-out strokes, when fewer
+    epochs = cfg.epochs_for(name)
+    marks = set(stage_points(epochs, cfg.checkpoints))
+    at = stages(epochs, cfg.checkpoints)
+    hist = {k: [] for k in HISTORY}
+    checks, kept = [], {}
+    t0 = time.time()
+    for it in range(epochs + 1):
+        if it in marks:
+            ev = torch_generator(cfg.seed, name, "evaluation")  # the same noise at every checkpoint
+            written = learner.generate(cfg.n_eval, gen=ev)
+            row = {"iteration": it, **bench.evaluate(name, written.images, seed=reference)}
+            row["direction"] = direction_fraction(written.points, bench.human_starts[name])
+            checks.append(row)
+            if it in at.values():
+                kept[it] = written
+        if it == epochs:
+            break
+        for _ in range(cfg.g_steps):
+            g = learner.g_step()
+        for _ in range(cfg.d_steps):
+            d = learner.d_step(real[torch.randint(len(real), (cfg.N,), generator=pick)])
+        hist["iteration"].append(it + 1)
+        for k, v in {**g, **d}.items():
+            if k in hist:
+                hist[k].append(v)
+        if bar is not None:
+            bar.update(1)
+    written = {s: kept[it] for s, it in at.items()}
+    return {"name": name, "epochs": epochs, "history": hist, "checkpoints": checks, "stage_at": at,
+            "stages": written, "final": written["final"], "seconds": time.time() - t0,
+            **(extras(learner) if extras else {})}
+
+
+def train_types(cfg, train_one, desc: str, close) -> list[dict]:
+    """``train_one(name, bar)`` for every stroke type of ``cfg`` in order under one progress bar
+    (epochs, with ``cfg.progress``); ``close()`` (the robot) runs whatever happens."""
+    bar = None
+    if cfg.progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=sum(cfg.epochs_for(n) for n in cfg.type_list), desc=desc, unit="epoch")
+    try:
+        results = []
+        for name in cfg.type_list:
+            if bar is not None:
+                bar.set_postfix_str(name)
+            results.append(train_one(name, bar))
+        return results
+    finally:
+        if bar is not None:
+            bar.close()
+        close()
