@@ -1,12 +1,12 @@
+"""Session set-up and shared fixtures.  ``tests/`` is on ``sys.path`` through pytest's own
+``pythonpath`` setting (pyproject.toml), so tests import ``tests_support`` directly; a test that
+starts a Python process needing it passes ``PYTHONPATH`` to that process itself."""
 import os
-import sys
 
 import numpy as np
 import pytest
 
 HERE = os.path.dirname(__file__)
-sys.path.insert(0, HERE)  # tests_support for tests and their worker processes
-os.environ["PYTHONPATH"] = os.pathsep.join([HERE, os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep)
 # trained judges (classifiers) are cached in the repo's .cache unless the caller chose a folder
 os.environ.setdefault("WRITING_LAB_CACHE", os.path.join(HERE, "..", ".cache", "writing-lab"))
 # one thread per process: on 2 shared cores, OpenMP's spinning threads slow small tensors ~10x

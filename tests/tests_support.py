@@ -1,11 +1,12 @@
-"""Shared test helpers: synthetic raters with known utilities (importable by workers)."""
+"""Shared test helpers: synthetic raters with known utilities, and a small preference run to
+train (importable by worker processes that have ``tests/`` on their ``PYTHONPATH``)."""
 import time
 
 import numpy as np
 
 from hitl.config import HitlConfig
 from hitl.feedback import Answer
-from hitl.train import RunSpec
+from hitl.runs import RunSpec
 
 
 class InkRater:
@@ -31,9 +32,11 @@ class InkRater:
         return Answer.LEFT if u1 > u2 else Answer.RIGHT
 
 
-def crash_specs():
+def ink_run_specs():
+    """One preference run: numeral 3 written for the ink rater."""
     return [RunSpec("ink/3", 3, user="ink", seed=7)]
 
 
-def crash_config():
+def checkpointing_config():
+    """A short Algorithm 2 (T=40, 5 pairs a round every 2 iterations) that checkpoints every 6."""
     return HitlConfig(T=40, H=4, S=2, K=5, N=16, checkpoint_every=6, h_steps=3, seed=11)

@@ -4,36 +4,49 @@
 
 One arm in this process (each of the three arms), and a ``MultiSyncCollector`` with two arm
 workers (one pybullet arm per worker process) feeding batches of ``WritingEnv(writer="arm")``.
+Timed in CPU time (the collector's: its own and its workers') and held against the reference
+op of ``speed.py``: the target is for one core of DESIGN.md's machine, scaled by the
+reference speed measured in the same run.
 """
 import functools
+import time
 
 import pytest
 
-from sim.arm import ARMS, ArmWriter, random_trajectories
+from benchmarks.speed import process_cpu_s
+from sim.arm import ArmWriter
+from sim.calibration import random_trajectories
+from sim.robots import ARMS
 
-pytestmark = pytest.mark.benchmark
+pytestmark = pytest.mark.benchmark(timer=time.process_time)
+
+TARGET = 250  # numerals per second per core, asserted for each of the arms
+# Numerals per CPU second of the collector (driver and both workers) over those of one arm
+# writing the same batches in this process: what collecting through worker processes costs.
+# Measured 0.82-0.89 here (0.70 while the machine's load average was near 7); the bound lets
+# the collector cost up to twice the arm's CPU per numeral, no more.
+COLLECTOR_EFFICIENCY = 0.5
 
 
 @pytest.mark.parametrize("arm", ARMS)
-def test_one_arm_numerals_per_second(benchmark, arm):
+def test_one_arm_numerals_per_second(benchmark, speed, arm):
     w = ArmWriter(arm=arm)
     xi = random_trajectories(64, seed=0)
     w.write(xi[:2])  # compile the ink and W(.) kernels
     benchmark.pedantic(w.write, args=(xi,), rounds=5, iterations=1, warmup_rounds=1)
-    rate = len(xi) / benchmark.stats.stats.mean
-    benchmark.extra_info["numerals_per_s"] = rate
-    print(f"\none {arm} arm: {rate:,.0f} numerals/s ({1e3 / rate:.2f} ms per numeral)")
     w.close()
+    rate = len(xi) / benchmark.stats.stats.min  # the best round: CPU time only grows with interference
+    speed.check(benchmark, f"one {arm} arm", rate, TARGET, "numerals")
 
 
 @pytest.mark.filterwarnings("ignore:SharedMemWeightSyncScheme:FutureWarning")
-def test_multisync_collector_two_arm_workers_numerals_per_second(benchmark):
+def test_multisync_collector_two_arm_workers_numerals_per_second(benchmark, speed):
     from torchrl.collectors import MultiSyncCollector
 
     from sim.env import WritingEnv
-    from test_collectors import trajectory_policy  # tests/ is on sys.path (pytest, conftest)
+    from test_collectors import trajectory_policy  # tests/ is on sys.path (pytest's pythonpath)
 
-    env_batch, steps = 32, 2
+    env_batch, steps, rounds = 32, 2, 8
     factory = functools.partial(WritingEnv, writer="arm", batch_size=env_batch)
     frames = 2 * env_batch * steps  # numerals per collected batch, both workers together
     c = MultiSyncCollector([factory, factory], trajectory_policy(), frames_per_batch=frames, total_frames=-1,
@@ -41,9 +54,32 @@ def test_multisync_collector_two_arm_workers_numerals_per_second(benchmark):
     it = iter(c)
     try:
         next(it)  # workers started and warm
-        benchmark.pedantic(lambda: next(it), rounds=6, iterations=1, warmup_rounds=1)
+
+        def cpu_s():  # this process and its two workers
+            return time.process_time() + sum(process_cpu_s(p.pid) for p in c.procs)
+
+        start = cpu_s()
+        benchmark.pedantic(lambda: next(it), rounds=rounds, iterations=1)
+        collector_cpu_s = cpu_s() - start
     finally:
         c.shutdown()
-    rate = frames / benchmark.stats.stats.mean
-    benchmark.extra_info["numerals_per_s"] = rate
-    print(f"\nMultiSyncCollector, 2 arm workers: {rate:,.0f} numerals/s")
+    rate = frames * rounds / collector_cpu_s
+
+    # the same numerals written by one arm in this process: the collector's baseline
+    w = ArmWriter()
+    xi = random_trajectories(env_batch, seed=1)
+    w.write(xi[:2])
+    one_arm = []
+    for _ in range(5):
+        t = time.process_time()
+        w.write(xi)
+        one_arm.append(env_batch / (time.process_time() - t))
+    w.close()
+    efficiency = rate / max(one_arm)
+    benchmark.extra_info["efficiency_vs_one_arm"] = efficiency
+    print(f"\nMultiSyncCollector, 2 arm workers: {rate:,.0f} numerals/s of CPU, {efficiency:.2f}x one arm in-process "
+          f"({max(one_arm):,.0f}/s)")
+    speed.check(benchmark, "MultiSyncCollector, 2 arm workers", rate, TARGET, "numerals")
+    assert efficiency >= COLLECTOR_EFFICIENCY, (
+        f"the collector spends {1 / efficiency:.2f}x the CPU per numeral of one arm in-process "
+        f"(at most {1 / COLLECTOR_EFFICIENCY:.1f}x)")

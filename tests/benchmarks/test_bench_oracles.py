@@ -3,18 +3,29 @@
     python -m pytest tests/benchmarks/test_bench_oracles.py -m benchmark -s
 
 Every round judges fresh images (new trajectories through the fast writer), so neither the
-perception cache nor the in-batch deduplication of identical images helps.
+perception cache nor the in-batch deduplication of identical images helps.  Timed in CPU time
+and held against the reference op of ``speed.py``: each target is for one core of DESIGN.md's
+machine, scaled by the reference speed measured in the same run.
 """
 import itertools
+import time
 
 import numpy as np
 import pytest
 
 from hitl.feedback import Query
 from oracles import legibility, load_panel, style
-from sim.writers import FastWriter
+from sim.fast_writer import FastWriter
 
-pytestmark = pytest.mark.benchmark
+pytestmark = pytest.mark.benchmark(timer=time.process_time)
+
+ANSWERS_TARGET = 2_000  # answers per second per core, legibility included (the stated target)
+# No target was stated for the two parts; these sit about 1.5x below what the landed code does
+# here (images per CPU second, best round, scaled to the reference core): style.measure
+# 12,000-12,600; legibility.read 14,500-16,800 under bfloat16 autocast (this CPU has AMX-BF16),
+# 7,200-7,900 in float32 (WRITING_LAB_LEGIBILITY_PRECISION=float32: CPUs without bfloat16).
+MEASURE_TARGET = 8_000  # images per second per core
+LEGIBILITY_TARGET = {"bfloat16": 10_000, "float32": 5_000}  # images per second per core, by precision
 
 _seeds = itertools.count(1)
 
@@ -34,7 +45,7 @@ def user():
     return u
 
 
-def test_answer_batch_throughput(benchmark, user):
+def test_answer_batch_throughput(benchmark, speed, user):
     n = 2000
 
     def setup():
@@ -42,31 +53,32 @@ def test_answer_batch_throughput(benchmark, user):
         qs = [Query(left[i], right[i], user.name, 7, 500, "bench", i % 10) for i in range(n)]
         return (qs,), {}
 
-    benchmark.pedantic(user.answer_batch, setup=setup, rounds=5, iterations=1)
-    rate = n / benchmark.stats.stats.mean
-    benchmark.extra_info["answers_per_s"] = rate
-    print(f"\nanswer_batch: {rate:,.0f} answers/s (2 fresh images per answer; legibility {legibility.judge().dtype})")
+    # 7 rounds: a round's CPU time varies up to 1.6x here (0.66-1.08 s, with ~150k page faults
+    # each), and the best round is the one least disturbed: CPU time only grows with interference
+    benchmark.pedantic(user.answer_batch, setup=setup, rounds=7, iterations=1)
+    rate = n / benchmark.stats.stats.min
+    speed.check(benchmark, f"answer_batch (2 fresh images per answer; legibility {legibility.judge().dtype})",
+                rate, ANSWERS_TARGET, "answers")
 
 
-def test_style_measure_throughput(benchmark):
+def test_style_measure_throughput(benchmark, speed):
     style.measure(fresh_images(4), 7)
 
     def setup():
         return (fresh_images(4096), 7), {}
 
     benchmark.pedantic(style.measure, setup=setup, rounds=5, iterations=1)
-    rate = 4096 / benchmark.stats.stats.mean
-    benchmark.extra_info["images_per_s"] = rate
-    print(f"\nstyle.measure: {rate:,.0f} images/s")
+    rate = 4096 / benchmark.stats.stats.min
+    speed.check(benchmark, "style.measure", rate, MEASURE_TARGET, "images")
 
 
-def test_legibility_throughput(benchmark):
+def test_legibility_throughput(benchmark, speed):
     legibility.read(fresh_images(4), 7)
 
     def setup():
         return (fresh_images(4096), 7), {}
 
     benchmark.pedantic(legibility.read, setup=setup, rounds=5, iterations=1)
-    rate = 4096 / benchmark.stats.stats.mean
-    benchmark.extra_info["images_per_s"] = rate
-    print(f"\nlegibility.read: {rate:,.0f} images/s ({legibility.judge().dtype})")
+    rate = 4096 / benchmark.stats.stats.min
+    dtype = legibility.judge().dtype
+    speed.check(benchmark, f"legibility.read ({dtype})", rate, LEGIBILITY_TARGET[dtype], "images")

@@ -8,14 +8,14 @@ import torch
 from hitl.config import HitlConfig
 from hitl.log import ComparisonLog
 from hitl.train import Algorithm2
-from tests_support import InkRater, crash_specs, crash_config  # noqa: E402
+from tests_support import InkRater, checkpointing_config, ink_run_specs  # noqa: E402  (PYTHONPATH from the test)
 
 
 def main(log_path, out_dir, delay):
     torch.set_num_threads(1)
     rater = InkRater(delay=float(delay))
     log = ComparisonLog(log_path)
-    algo = Algorithm2(crash_specs(), {rater.name: rater}, crash_config(), log=log, out_dir=out_dir)
+    algo = Algorithm2(ink_run_specs(), {rater.name: rater}, checkpointing_config(), log=log, out_dir=out_dir)
     print("ready", flush=True)
     algo.train()
     print("done", flush=True)
