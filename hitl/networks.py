@@ -18,12 +18,12 @@ over runs, so each run's update is the one it would get alone.
 from __future__ import annotations
 
 import math
-import zlib
 
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from sim.seeding import torch_generator
 from sim.trajectory import N_P, P_MAX, XY_MAX
 
 
@@ -66,8 +66,8 @@ class RunConv2d(nn.Module):
 
 
 def run_generators(seeds, tag: str):
-    """One torch.Generator per run, derived from the run's seed and the network's role."""
-    return [torch.Generator().manual_seed((int(s) * 1000003 + zlib.crc32(tag.encode())) % (2**63 - 1)) for s in seeds]
+    """One torch.Generator per run, on the stream of the run's seed and the network's role."""
+    return [torch_generator(int(s), tag) for s in seeds]
 
 
 class Generator(nn.Module):

@@ -16,7 +16,7 @@ same structure)::
     [[users]]
     name = "Ada"                       # required, unique
     description = "formal: ..."        # required, one line
-    seed = 1                           # optional non-negative integer (default: crc32 of name)
+    seed = 1                           # optional non-negative integer (default: derived from the name)
     [users.axes]                       # required: measurement = {target, weight, scale, units}
     print_likeness = { target = 2.5, weight = 3.0 }            # units "z" (default) or "raw"
     slant = { target = 0.0, scale = 8.0, units = "raw", weight = 2.0 }
@@ -30,11 +30,11 @@ import argparse
 import json
 import math
 import tomllib
-import zlib
 from pathlib import Path
 
 from oracles import style
 from oracles.users import UNITS, Axis, Gate, OracleUser
+from sim.seeding import stream_seed
 
 DEFAULT_PANEL = Path(__file__).parent / "panels" / "default.toml"
 TOP_FIELDS = {"title", "defaults", "users"}
@@ -161,7 +161,7 @@ def _user(raw, defaults: dict, where: str, source: str) -> OracleUser:
         raise PanelError(f"{where}.mistake_rate: must lie in [0, 1], got {kw['mistake_rate']}")
     if kw.get("both_threshold", 0.0) < 0:
         raise PanelError(f"{where}.both_threshold: must be >= 0, got {kw['both_threshold']}")
-    seed = u.get("seed", zlib.crc32(name.encode("utf-8")))
+    seed = u.get("seed", stream_seed(name))
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise PanelError(f"{where}.seed: expected a non-negative integer, got {seed!r}")
     base_gate = defaults.get("gate")

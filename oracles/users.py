@@ -38,14 +38,13 @@ so it ranks below every legible image of the numeral and still shows the way bac
 
 The random draw of each answer is a function of (user seed, ``query.run``,
 ``query.numeral``, ``query.iteration``, ``query.index``) only: ``np.random.default_rng`` seeded
-with ``[seed, crc32(run), numeral, iteration, index]``.  A replayed or resumed study, in any
+with ``sim.seeding.stream_seed(seed, run, numeral, iteration, index)``.  A replayed or resumed study, in any
 process and in any order, gets identical answers.
 """
 from __future__ import annotations
 
 import hashlib
 import math
-import zlib
 from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import ClassVar, Sequence
@@ -56,6 +55,7 @@ from hitl.feedback import Answer, Query
 from oracles import style
 from oracles import legibility
 from oracles.images import as_images, as_numerals
+from sim.seeding import stream_seed
 
 CLIP = 4.0  # an axis stops getting worse this many scales away from its target
 TERM_MAX = math.sqrt(1.0 + CLIP * CLIP) - 1.0  # the most one unit of axis weight can cost
@@ -275,10 +275,9 @@ class OracleUser:
 
     def draw(self, query: Query) -> float:
         """The query's uniform draw in [0, 1): a function of (seed, run, numeral, iteration,
-        index) only, stable across processes (crc32, never Python's salted ``hash``)."""
-        key = [int(self.seed), zlib.crc32(str(query.run).encode("utf-8")),
-               _nonneg_int(query.numeral, "numeral"), _nonneg_int(query.iteration, "iteration"),
-               _nonneg_int(query.index, "index")]
+        index) only, stable across processes (``sim.seeding.stream_seed``)."""
+        key = stream_seed(int(self.seed), query.run, _nonneg_int(query.numeral, "numeral"),
+                          _nonneg_int(query.iteration, "iteration"), _nonneg_int(query.index, "index"))
         return float(np.random.default_rng(key).random())
 
     def answer_batch(self, queries: Sequence[Query]) -> list[Answer]:

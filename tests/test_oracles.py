@@ -2,7 +2,6 @@
 import math
 import subprocess
 import sys
-import zlib
 
 import numpy as np
 import pytest
@@ -11,6 +10,7 @@ from hitl.feedback import Answer, FeedbackSource, Query, answer_all
 from oracles import Axis, Gate, OracleUser, load_panel, survey, survey_details
 from oracles import legibility, style
 from oracles.images import as_images
+from sim.seeding import stream_seed
 from oracles.satisfaction import verdict
 from oracles.users import TERM_MAX, perceive
 from sim.datasets import stratified_split
@@ -112,8 +112,7 @@ def test_answers_depend_only_on_seed_run_numeral_iteration_index(test_digits):
     assert batch == one_by_one
     assert u.answer_batch(qs[10:20]) == batch[10:20]  # a resumed study asks a suffix again
     q0 = qs[3]
-    key = [7, zlib.crc32(b"study-1"), 1, 12, 3]
-    assert u.draw(q0) == np.random.default_rng(key).random()
+    assert u.draw(q0) == np.random.default_rng(stream_seed(7, "study-1", 1, 12, 3)).random()
     other = italic_user(seed=8)
     draws = np.array([[u.draw(q), other.draw(q)] for q in qs])
     assert (draws[:, 0] != draws[:, 1]).all()

@@ -57,7 +57,7 @@ def test_defaults_apply_and_users_override_them():
     assert a.temperature == 2.0 and a.gate.weight == 1.0 and a.gate.illegible == 0.5
     assert b.temperature == 0.5 and b.gate is None
     assert a.axes[0].units == "raw" and b.axes[0].units == "z" and b.axes[0].scale == 1.0
-    assert a.seed != b.seed  # default seeds come from the names (crc32)
+    assert a.seed != b.seed  # default seeds come from the names (stream_seed)
 
 
 def good_user(**over):
