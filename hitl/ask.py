@@ -81,8 +81,11 @@ def main(argv=None) -> int:
         if args.replay:
             n = log.count(spec.run)
             if n == 0:
+                old = [r for r in log.runs() if r.startswith(f"{spec.user}/{spec.numeral}/seed")]
+                why = ("\n(runs named user/numeral/seed<N> come from an earlier version, whose seeds this one "
+                       "does not retrace: such a log can be read, not replayed)" if old else "")
                 ap.exit(2, f"{log_path} holds no answers of run {spec.run}; it has: "
-                           f"{', '.join(log.runs()) or 'none'}\n")
+                           f"{', '.join(log.runs()) or 'none'}{why}\n")
             replay_out = out.with_name(out.name + "-replay")
             print(f"replaying {n} answers of {spec.run} from {log_path} (nobody is asked) ...", flush=True)
             algo = Algorithm2([spec], {spec.user: ReplaySource(log, name=spec.user)}, cfg, out_dir=replay_out)

@@ -24,6 +24,7 @@ the learner trains on exactly what was shown.
 from __future__ import annotations
 
 import enum
+from contextlib import closing
 from dataclasses import dataclass, field
 from typing import Iterator, Protocol, Sequence, runtime_checkable
 
@@ -103,24 +104,26 @@ class FeedbackSource(Protocol):
     def answer(self, query: Query) -> Answer: ...
 
 
+@runtime_checkable
 class InteractiveSource(FeedbackSource, Protocol):
     """A source that answers a round as a stream of :class:`Given` / :class:`Retracted` events."""
 
     def answer_round(self, queries: Sequence[Query], given: Sequence["Answer | None"]) -> Iterator[Given | Retracted]: ...
 
 
-def answers_of_round(events, given: Sequence["Answer | None"]) -> list["Answer | None"]:
+def answers_of_round(events: Iterator[Given | Retracted], given: Sequence["Answer | None"]) -> list["Answer | None"]:
     """Apply a stream of round events to the answers known before it; returns the answers."""
     out = list(given)
-    for event in events:
-        out[event.index] = Answer.parse(event.answer) if isinstance(event, Given) else None
+    with closing(events):  # an error here still ends the round (a terminal leaves its key mode)
+        for event in events:
+            out[event.index] = Answer.parse(event.answer) if isinstance(event, Given) else None
     return out
 
 
 def answer_all(source: FeedbackSource, queries: Sequence[Query]) -> list[Answer]:
     """Answer many queries, the way the source prefers: a round of events, a batch, or one by one."""
     queries = list(queries)
-    if hasattr(source, "answer_round"):
+    if isinstance(source, InteractiveSource):
         answers = answers_of_round(source.answer_round(queries, [None] * len(queries)), [None] * len(queries))
         if None in answers:
             raise RuntimeError(f"{source.name}'s round ended with unanswered pairs")

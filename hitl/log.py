@@ -23,7 +23,7 @@ Sources built on the log, each wrapping from outside (no source needs to know it
 from __future__ import annotations
 
 import json
-from contextlib import contextmanager
+from contextlib import closing, contextmanager
 import sqlite3
 import time
 from dataclasses import dataclass
@@ -33,7 +33,7 @@ from typing import Sequence
 import cv2
 import numpy as np
 
-from hitl.feedback import Answer, FeedbackSource, Given, Query, answer_all, quantize
+from hitl.feedback import Answer, FeedbackSource, Given, InteractiveSource, Query, answer_all, quantize
 
 SCHEMA_VERSION = 1
 APPLICATION = "writing-lab comparison log"
@@ -294,6 +294,11 @@ class ComparisonLog:
         self.close()
 
 
+def shows_the_query(row: LoggedAnswer, query: Query) -> bool:
+    """Whether a logged answer was given for exactly the images the query shows."""
+    return bool(np.array_equal(row.left, quantize(query.left)) and np.array_equal(row.right, quantize(query.right)))
+
+
 class LoggedSource:
     """Any feedback source, with every answer committed to the log before it is used, and
     queries already in the log answered from it (resume without asking again).
@@ -307,15 +312,14 @@ class LoggedSource:
     def __init__(self, source: FeedbackSource, log: ComparisonLog):
         self.source, self.log = source, log
         self.name, self.kind = source.name, source.kind
-        self.asked = 0  # answers obtained from the wrapped source in this session
+        self.asked = 0  # answers the wrapped source gave in this session (re-answers after an undo too)
 
     def _logged(self, q: Query) -> LoggedAnswer | None:
         row = self.log.lookup(q.run, q.iteration, q.index)
-        if row is not None and not (np.array_equal(row.left, quantize(q.left))
-                                    and np.array_equal(row.right, quantize(q.right))):
+        if row is not None and not shows_the_query(row, q):
             raise LogError(f"{self.log.path} holds another pair for run {q.run!r}, iteration {q.iteration}, "
-                           f"pair {q.index}: the settings changed since it was answered. Use the same "
-                           "settings (and seed) to resume, or another log for a new session")
+                           f"pair {q.index}: the settings, the seed or the code changed since it was answered. "
+                           "Use the same settings to resume, or another log (another --out) for a new session")
         return row
 
     def _record(self, q: Query, a: Answer) -> int:
@@ -326,7 +330,7 @@ class LoggedSource:
         rows = [self._logged(q) for q in queries]
         if all(r is not None for r in rows):
             return [r.answer for r in rows]
-        if hasattr(self.source, "answer_round"):
+        if isinstance(self.source, InteractiveSource):
             return self._interactive_round(queries, [(r.id, r.answer) if r is not None else None for r in rows])
         missing = [q for q, r in zip(queries, rows) if r is None]
         fresh = iter(answer_all(self.source, missing))
@@ -342,14 +346,16 @@ class LoggedSource:
 
     def _interactive_round(self, queries: list[Query], rows: list) -> list[Answer]:
         """Each event of the source's round applied to the log the moment it arrives."""
-        for event in self.source.answer_round(queries, [r[1] if r is not None else None for r in rows]):
-            j = event.index
-            if isinstance(event, Given):
-                rows[j] = (self._record(queries[j], event.answer), Answer.parse(event.answer))
-                self.asked += 1
-            else:  # Retracted: the person took the answer back
-                self.log.delete(rows[j][0])
-                rows[j] = None
+        events = self.source.answer_round(queries, [r[1] if r is not None else None for r in rows])
+        with closing(events):  # a failed commit still ends the round (a terminal leaves its key mode)
+            for event in events:
+                j = event.index
+                if isinstance(event, Given):
+                    rows[j] = (self._record(queries[j], event.answer), Answer.parse(event.answer))
+                    self.asked += 1
+                else:  # Retracted: the person took the answer back
+                    self.log.delete(rows[j][0])
+                    rows[j] = None
         if any(r is None for r in rows):
             raise LogError(f"{self.name}'s round ended with unanswered pairs")
         return [r[1] for r in rows]
@@ -373,8 +379,7 @@ class ReplaySource:
         if row is None:
             raise LogError(f"the log has no answer for run {query.run!r}, iteration {query.iteration}, "
                            f"pair {query.index}")
-        if self.strict and not (np.array_equal(row.left, quantize(query.left))
-                                and np.array_equal(row.right, quantize(query.right))):
+        if self.strict and not shows_the_query(row, query):
             raise LogError(f"replay diverged: the images of run {query.run!r}, iteration {query.iteration}, "
                            f"pair {query.index} differ from the logged ones (different seed or code?)")
         return row.answer

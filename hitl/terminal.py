@@ -89,7 +89,7 @@ class TerminalSource:
         self.scale = scale if scale == "auto" else int(scale)
         self.save_dir = Path(save_dir)
         self.resume_command = resume_command or shlex.join(getattr(sys, "orig_argv", sys.argv))
-        self.asked = 0  # answers typed in this session (undone ones included)
+        self.answered = 0  # answers standing from this session (undone ones taken off): progress of unnumbered pairs
 
     # -- the prompt -----------------------------------------------------------------------------
     def _scale(self) -> int:
@@ -101,9 +101,13 @@ class TerminalSource:
             s += 1
         return s
 
-    @staticmethod
-    def _progress(q: Query) -> str:
-        return f"answer {q.number} of {q.total}" if q.total else f"answer {q.number}"
+    def _number(self, q: Query) -> int:
+        """The pair's place among the answers: the learner's numbering, or this session's count."""
+        return q.number or self.answered + 1
+
+    def _progress(self, q: Query) -> str:
+        n = self._number(q)
+        return f"answer {n} of {q.total}" if q.total else f"answer {n}"
 
     def screen(self, q: Query, pairs_in_round: int, message: str = "") -> str:
         """The whole prompt for one pair, as text."""
@@ -150,13 +154,14 @@ class TerminalSource:
                     key = keys.read()
                     action = KEYS.get(key)
                     if isinstance(action, Answer):
+                        message = f"saved answer {self._number(q)}: {_SAID[action]}"
                         answers[j] = action
-                        self.asked += 1
-                        message = f"saved answer {q.number}: {_SAID[action]}" if q.number else f"answered: {_SAID[action]}"
+                        self.answered += 1
                         yield Given(j, action)
                     elif action == "undo" and j > 0:
                         was, answers[j - 1] = answers[j - 1], None
-                        message = (f"undone: answer {queries[j - 1].number} ({was.value}) is taken back; "
+                        self.answered = max(self.answered - 1, 0)
+                        message = (f"undone: answer {self._number(queries[j - 1])} ({was.value}) is taken back; "
                                    "answer this pair again")
                         yield Retracted(j - 1)
                     else:
@@ -182,4 +187,4 @@ class TerminalSource:
         return f"{shown} is not a key here; nothing was recorded.  l r b n answer, u undo, h help, q quit"
 
     def _quit(self, why: str, pending: Query) -> SessionQuit:
-        return SessionQuit(why, self.name, max(pending.number - 1, 0), pending.total, self.resume_command)
+        return SessionQuit(why, self.name, self._number(pending) - 1, pending.total, self.resume_command)

@@ -41,7 +41,7 @@ from hitl.preference_round import Asker, PreferenceRound
 from hitl.runs import RunSpec
 from sim.datasets import DigitData, load_digits
 from sim.env import WritingEnv
-from sim.seeding import stream_seed
+from sim.seeding import numpy_rng, stream_seed, torch_generator
 
 
 # The collector's batch, reshaped to [R, N] (runs x numerals), is the TensorDict every loss reads:
@@ -146,7 +146,7 @@ class Algorithm2:
         metrics = {"iteration": i}
 
         # lines 4-5: the discriminator, eq. 7, trained d_steps times (section III-C)
-        gen = torch.Generator().manual_seed(stream_seed(cfg.seed, i, "D"))
+        gen = torch_generator(cfg.seed, i, "D")
         m = cfg.d_batch_size
         for step in range(cfg.d_steps):
             idx = [torch.randint(len(x), (m,), generator=gen) for x in self.real]
@@ -200,8 +200,8 @@ class Algorithm2:
     def _preference_round(self, i: int, batch: TensorDictBase) -> dict:
         """Algorithm 1, lines 4-17, for every preference run at once (``hitl.preference_round``)."""
         cfg, idx = self.cfg, self.pref_idx
-        rngs = [np.random.default_rng(stream_seed(self.specs[r].seed, self.specs[r].run, i, "pairs")) for r in idx]
-        fit_generator = torch.Generator().manual_seed(stream_seed(cfg.seed, i, "H"))
+        rngs = [numpy_rng(self.specs[r].seed, self.specs[r].run, i, "pairs") for r in idx]
+        fit_generator = torch_generator(cfg.seed, i, "H")
         rounds = cfg.rounds
         return self.preference_round(i, batch[IMAGE][idx], rngs, fit_generator, trajectories=batch["action"][idx],
                                      round_index=rounds.index(i), rounds=len(rounds))
@@ -235,7 +235,7 @@ class Algorithm2:
     def sample(self, n: int, seed: int = 0, mean: bool = False):
         """Writing of every run: ``n`` numerals each, ``xi ~ N(G(z), Sigma)`` (or the mean).
         Returns images ``[R, n, 1, 28, 28]`` and trajectories ``[R, n, N_p, 3]``."""
-        gen = torch.Generator().manual_seed(stream_seed(seed, "sample"))
+        gen = torch_generator(seed, "sample")
         z = torch.randn(self.R, n, self.cfg.z_dim, generator=gen)
         xi = sample_actions(self.policy, z, gen, mean=mean)
         images = self.env.writer.write(xi.reshape(-1, self.cfg.N_p, 3)).images

@@ -218,7 +218,7 @@ def run_bench(out: Path, stack: int = 0, seconds: float = 1.0, regular: int = 5,
         finally:
             arm.close()
     r["matmul_flops"] = matmul_throughput(seconds=seconds)
-    one = [RunSpec("Ada/1/s0", 1, user="Ada", preference=True, seed=0)]
+    one = [RunSpec.of("Ada", 1, 0)]
     r["one"] = time_iterations(one, sources, cfg, regular, rounds)
     r["stack"] = time_iterations(group, sources, cfg, regular, rounds)
     f_pref = iteration_flops(cfg, preference=True)

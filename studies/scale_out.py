@@ -37,7 +37,7 @@ from typing import Callable
 
 from hitl.distributed import connect, require_ray
 from hitl.log import ComparisonLog
-from studies.ten_users.plan import RESULT, GroupJob  # RESULT is written last: it marks a finished group
+from studies.ten_users.plan import LOG, RESULT, GroupJob  # RESULT is written last: it marks a finished group
 
 
 def _shipment(job: GroupJob) -> dict:
@@ -71,7 +71,7 @@ def _run_job(fn: Callable[[GroupJob], str], job: GroupJob, shipment: dict) -> di
         gdir.mkdir()
         for name, data in shipment["files"].items():
             (gdir / name).write_bytes(data)
-        log = scratch / "comparisons.sqlite"
+        log = scratch / LOG
         if shipment["log"] is not None:
             log.write_bytes(shipment["log"])
         local = replace(job, dir=str(gdir), log=str(log))

@@ -1,4 +1,5 @@
-"""The terminal feedback source (hitl.ask): the real prompt driven through a pseudo-terminal.
+"""The terminal feedback source (hitl.terminal) and ``python -m hitl.ask``: the real prompt driven
+through a pseudo-terminal.
 
 ``python -m hitl.ask`` runs Algorithm 2 with T=12, H=2, S=2, K=2: rounds at iterations 4, 6, 8
 and 10, two pairs each, 8 answers in all.  The first session (24-bit colour) answers, tries an
@@ -20,7 +21,7 @@ import torch
 from hitl.ask import main
 from hitl.terminal import SessionQuit, TerminalSource
 from hitl.terminal_view import RAMP, colour_mode, pair_image, render_image, render_pair, visible_width
-from hitl.feedback import Answer, Query
+from hitl.feedback import Answer, Query, answer_all
 from hitl.log import ComparisonLog, LogError, LoggedSource
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -280,7 +281,7 @@ def test_each_answer_is_committed_once_as_it_is_given(tmp_path):
     src.stdin = io.StringIO("")
     assert logged.answer_batch([_query(4, k) for k in range(3)]) == [Answer.LEFT, Answer.RIGHT, Answer.BOTH]
     # other settings (other images for a logged pair) are refused, the answers stay
-    with pytest.raises(LogError, match="settings changed"):
+    with pytest.raises(LogError, match="settings, the seed or the code changed"):
         logged.answer_batch([_query(4, 0, seed=1)])
     # end of input quits with a message saying how to resume; what was answered stays
     with pytest.raises(SessionQuit, match="To resume at answer 4 of 4"):
@@ -314,3 +315,32 @@ def test_the_screen_fits_an_80_by_24_terminal_even_with_help(monkeypatch):
         lines = lines[1:] if colour == "none" else lines  # without the rule between plain screens
         assert len(lines) <= 24 and max(visible_width(x) for x in lines) <= 80, colour
         assert "answer 1 of 290" in lines[0] and "iteration 510, pair 10 of 10" in lines[0]
+
+
+def test_unnumbered_pairs_count_this_sessions_answers_and_undo():
+    out = io.StringIO()
+    src = TerminalSource("Ada", colour="none", stdin=io.StringIO("l\nu\nr\nb\n"), stdout=out)
+    assert answer_all(src, [_query(4, k) for k in range(2)]) == [Answer.RIGHT, Answer.BOTH]
+    shown = re.findall(r"answer (\d+) \|", out.getvalue())
+    assert shown == ["1", "2", "1", "2"]  # answer, undo back to the first pair, answer both
+    assert "undone: answer 1 (left) is taken back" in out.getvalue()
+
+
+def test_a_failed_commit_ends_the_round_and_loses_nothing_committed(tmp_path):
+    log = ComparisonLog(tmp_path / "log.sqlite")
+    src = TerminalSource("Ada", colour="none", stdin=io.StringIO("l\nr\n"), stdout=io.StringIO())
+    logged = LoggedSource(src, log)
+    calls = []
+    record = log.record
+
+    def flaky(*args, **kwargs):  # the second commit fails (e.g. the disk is full)
+        calls.append(1)
+        if len(calls) == 2:
+            raise OSError("disk full")
+        return record(*args, **kwargs)
+
+    log.record = flaky
+    with pytest.raises(OSError, match="disk full"):
+        logged.answer_batch([_query(4, k) for k in range(2)])
+    log.record = record
+    assert log.count() == 1 and log.answers()[0].answer == Answer.LEFT

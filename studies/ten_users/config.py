@@ -5,10 +5,10 @@ from dataclasses import dataclass, replace
 
 from hitl.config import HitlConfig
 from sim.config import ConfigError
+from sim.writers import WRITERS
 
 H_MODELS = ("cnn", "descriptors")
 REWARDS = ("learned", "oracle")
-WRITERS = ("fast", "arm")
 
 
 def _int_list(value, what: str) -> list[int]:

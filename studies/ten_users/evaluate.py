@@ -9,13 +9,13 @@ from pathlib import Path
 import numpy as np
 
 from hitl.config import HitlConfig
-from hitl.runs import RunSpec, run_name
+from hitl.runs import NOPREF, RunSpec, run_name
 from studies.ten_users.config import StudyConfig
 from studies.ten_users.plan import RESULT
 from studies.ten_users.train import preference_model
 
 GRADES = ("Poor", "Fair", "Good")
-NOPREF = ""  # the discriminator-only framework's "user" in run names (run_name("", d, s))
+D_ONLY = ""  # the discriminator-only framework's user: run_name(D_ONLY, d, s) is "nopref/d/s"
 
 
 def load_results(dirs: list[Path]) -> tuple[dict[str, np.ndarray], dict]:
@@ -45,7 +45,7 @@ def query_efficiency(study: StudyConfig, cfg: HitlConfig, users, pools: dict) ->
 
     from hitl.preference import PreferenceLearner
     from hitl.preference_round import Asker, PreferenceRound
-    from sim.seeding import stream_seed
+    from sim.seeding import numpy_rng, stream_seed, torch_generator
 
     cases = [(u, n) for u in users for n in pools]
     if not cases:
@@ -68,10 +68,10 @@ def query_efficiency(study: StudyConfig, cfg: HitlConfig, users, pools: dict) ->
             test.append((x[a][dec], x[b][dec], (ut[a] > ut[b])[dec]))
         acc = np.zeros((len(cases), study.efficiency_rounds))
         for t in range(study.efficiency_rounds):
-            rngs = [np.random.default_rng(stream_seed(study.seed, mode, u.name, n, t)) for u, n in cases]
+            rngs = [numpy_rng(study.seed, mode, u.name, n, t) for u, n in cases]
             shown = torch.stack([torch.as_tensor(pools[n][rng.choice(len(pools[n]) // 2, cfg.N, replace=False)])
                                  for (_, n), rng in zip(cases, rngs)])
-            round_(t, shown, rngs, torch.Generator().manual_seed(stream_seed(study.seed, mode, t)))
+            round_(t, shown, rngs, torch_generator(study.seed, mode, t))
             for p in range(len(cases)):
                 acc[p, t] = learner.accuracy(p, *test[p])
         curves[mode] = acc
@@ -88,13 +88,11 @@ class Evaluation:
     nums: list[int]
     seeds: list[int]
     n: int  # samples per set
-    t3: dict  # (user or "nopref", numeral) -> FID against MNIST, mean over seeds
+    t3: dict  # (user or NOPREF, numeral) -> FID against MNIST, mean over seeds
     t3_headers: list[str]
     t3_rows: list[list]
     kid_rows: list[list]
     nopref_best: int  # numerals where the discriminator-only model has the smallest FID
-    mats: list[np.ndarray]  # per numeral, FID between every (user, seed) set
-    labels: np.ndarray  # each set's user index
     inter_user: np.ndarray  # [users, users]: mean FID between users (diagonal: between seeds)
     perm: dict  # the permutation test of the inter / intra ratio
     inter_mean: float
@@ -139,14 +137,14 @@ def evaluate(study: StudyConfig, cfg: HitlConfig, users, images: dict, meta: dic
     t3_rows, t3 = [], {}
     for d in nums:
         row = [d]
-        for u in names + [NOPREF]:
-            t3[(u or "nopref", d)] = float(np.mean([fid_mnist(u, d, s) for s in seeds]))
-            row.append(t3[(u or "nopref", d)])
+        for u in names + [D_ONLY]:
+            t3[(u or NOPREF, d)] = float(np.mean([fid_mnist(u, d, s) for s in seeds]))
+            row.append(t3[(u or NOPREF, d)])
         t3_rows.append(row)
     t3_headers = ["Digit", *names, "Without Preference Network"]
-    nopref_best = sum(1 for d in nums if t3[("nopref", d)] <= min(t3[(u, d)] for u in names))
+    nopref_best = sum(1 for d in nums if t3[(NOPREF, d)] <= min(t3[(u, d)] for u in names))
     kid_rows = [[d] + [float(np.mean([kid(feats[run_name(u, d, s)], mnist_feats[d], seed=study.seed) for s in seeds]))
-                       for u in names + [NOPREF]] for d in nums]
+                       for u in names + [D_ONLY]] for d in nums]
 
     # divergence: sets (user, seed) per numeral
     labels = np.array([i for i, _ in enumerate(names) for _ in seeds])
@@ -173,10 +171,10 @@ def evaluate(study: StudyConfig, cfg: HitlConfig, users, images: dict, meta: dic
     w_nopref = np.zeros((len(names), len(nums)))
     g_idx = np.zeros((len(names), len(nums)), int)
     for t, d in enumerate(nums):
-        sets = {v: np.concatenate([images[run_name(v, d, s)] for s in seeds]) for v in names + [NOPREF]}
+        sets = {v: np.concatenate([images[run_name(v, d, s)] for s in seeds]) for v in names + [D_ONLY]}
         for i, u in enumerate(users):
-            w_nopref[i, t] = u.win_rate(sets[u.name], sets[NOPREF], d)
-            g_idx[i, t] = GRADES.index(survey(u, sets[u.name], sets[NOPREF], d))
+            w_nopref[i, t] = u.win_rate(sets[u.name], sets[D_ONLY], d)
+            g_idx[i, t] = GRADES.index(survey(u, sets[u.name], sets[D_ONLY], d))
             for j, v in enumerate(names):
                 if i != j:
                     wins[i, j, t] = u.win_rate(sets[u.name], sets[v], d)
@@ -191,11 +189,10 @@ def evaluate(study: StudyConfig, cfg: HitlConfig, users, images: dict, meta: dic
     # query efficiency on the discriminator-only model's writing
     eff = {}
     if study.efficiency_users > 0:
-        pools = {d: images[run_name(NOPREF, d, seeds[0])] for d in nums[:study.efficiency_numerals]}
+        pools = {d: images[run_name(D_ONLY, d, seeds[0])] for d in nums[:study.efficiency_numerals]}
         eff = query_efficiency(study, cfg, users[:study.efficiency_users], pools)
 
     survey_counts = {g: sum(1 for v in grades.values() if v == g) for g in GRADES}
     per_numeral = [[d, *ratio(m, labels)] for d, m in zip(nums, mats)]  # one seed: intra and ratio NaN
-    return Evaluation(names, nums, seeds, n, t3, t3_headers, t3_rows, kid_rows, nopref_best, mats, labels, inter_user,
-                      perm, inter_mean, intra_mean, per_numeral, win_nopref, win_matrix, grades, survey_counts, h_acc,
-                      eff)
+    return Evaluation(names, nums, seeds, n, t3, t3_headers, t3_rows, kid_rows, nopref_best, inter_user,
+                      perm, inter_mean, intra_mean, per_numeral, win_nopref, win_matrix, grades, survey_counts, h_acc, eff)

@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 
 from hitl.config import HitlConfig
-from hitl.runs import run_name
+from hitl.runs import NOPREF, run_name
 from studies.report import markdown_table, save_curves, save_grid_figure, save_heatmap, write_csv
 from studies.ten_users.config import StudyConfig
-from studies.ten_users.evaluate import GRADES, NOPREF, Evaluation
+from studies.ten_users.evaluate import GRADES, D_ONLY, Evaluation
 
 
 def findings_of(ev: Evaluation, meta: dict) -> dict:
@@ -44,8 +44,8 @@ def write_tables(ev: Evaluation, out: Path) -> None:
 def write_figures(ev: Evaluation, images: dict, meta: dict, out: Path) -> None:
     names, nums, seed0 = ev.names, ev.nums, ev.seeds[0]
     figs = {}
-    for u in names + [NOPREF]:
-        figs[u or "nopref"] = np.stack([images[run_name(u, d, seed0)][:16, 0] for d in nums])
+    for u in names + [D_ONLY]:
+        figs[u or NOPREF] = np.stack([images[run_name(u, d, seed0)][:16, 0] for d in nums])
     save_grid_figure(out / "samples.png", figs, "Final writing per user (rows: numerals; 16 samples each, seed "
                      f"{seed0})", ncols=4)
     for u, fig in figs.items():

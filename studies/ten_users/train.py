@@ -129,7 +129,7 @@ def train_group(job: GroupJob) -> str:
 def run_training(study: StudyConfig, jobs: list[GroupJob]) -> list[Path]:
     """Train every group: in this process (a person at the terminal, Ray arm workers, one
     worker), as Ray tasks (``--ray``), or in ``workers`` spawned processes."""
-    if study.arm_workers or study.human or (not study.ray and (len(jobs) == 1 or study.workers == 1)):
+    if study.arm_workers or study.human_list() or (not study.ray and (len(jobs) == 1 or study.workers == 1)):
         # the learners run here, one group after another (a person answers at this terminal;
         # or the arms run on Ray)
         return [Path(train_group(j)) for j in jobs]

@@ -1,14 +1,12 @@
 """Subprocess for the crash test: trains one preference run with a log and checkpoints,
 answering slowly so the parent can SIGKILL it mid-session."""
 import sys
-import time
 
 import torch
 
-from hitl.config import HitlConfig
 from hitl.log import ComparisonLog
 from hitl.train import Algorithm2
-from tests_support import InkRater, checkpointing_config, ink_run_specs  # noqa: E402  (PYTHONPATH from the test)
+from tests_support import InkRater, checkpointing_config, ink_run_specs  # tests/ is on PYTHONPATH (set by the test)
 
 
 def main(log_path, out_dir, delay):
