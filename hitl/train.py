@@ -232,10 +232,12 @@ class Algorithm2:
 
     # -- using the trained runs ------------------------------------------------------------
     @torch.no_grad()
-    def sample(self, n: int, seed: int = 0, mean: bool = False):
-        """Writing of every run: ``n`` numerals each, ``xi ~ N(G(z), Sigma)`` (or the mean).
-        Returns images ``[R, n, 1, 28, 28]`` and trajectories ``[R, n, N_p, 3]``."""
-        gen = torch_generator(seed, "sample")
+    def sample(self, n: int, seed: int = 0, mean: bool = False, stream: str = "sample"):
+        """Writing of every run: ``n`` numerals each, ``xi ~ N(G(z), Sigma)`` (or the mean), drawn
+        on the random stream ``(seed, stream)`` (e.g. evaluation samples and held-out writing are
+        two streams of one seed).  Returns images ``[R, n, 1, 28, 28]`` and trajectories
+        ``[R, n, N_p, 3]``."""
+        gen = torch_generator(seed, stream)
         z = torch.randn(self.R, n, self.cfg.z_dim, generator=gen)
         xi = sample_actions(self.policy, z, gen, mean=mean)
         images = self.env.writer.write(xi.reshape(-1, self.cfg.N_p, 3)).images

@@ -17,8 +17,7 @@ from sim.config import ConfigError
 from studies.ten_users.config import H_MODELS, StudyConfig
 from studies.ten_users.plan import RESULT, GroupJob
 
-HELD_OUT = 400  # held-out writing per run for H's accuracy
-HELD_OUT_SEED = 7919  # its sampling seed, offset from the evaluation seed
+HELD_OUT = 400  # held-out writing per run for H's accuracy (its own stream of the evaluation seed)
 
 
 def true_utility_reward(specs: list[RunSpec], panel: dict):
@@ -110,7 +109,7 @@ def train_group(job: GroupJob) -> str:
     except SessionQuit as quit_:  # a person stopped: every answer is in the study's log
         raise quit_.kept_in(job.log) from None
     images, _ = algo.sample(job.samples, seed=job.seed)
-    held, _ = algo.sample(HELD_OUT, seed=job.seed + HELD_OUT_SEED)
+    held, _ = algo.sample(HELD_OUT, seed=job.seed, stream="held out")
     h_acc = held_out_accuracy(algo, specs, panel, held) if algo.pref is not None else {}
     np.savez_compressed(gdir / "result.npz", images=np.round(images.numpy()[:, :, 0] * 255).astype(np.uint8))
     curves = {
