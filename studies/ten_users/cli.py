@@ -58,7 +58,7 @@ def run_study(study: StudyConfig, base: HitlConfig | None = None) -> dict:
     return findings
 
 
-def parse_configs(ap: argparse.ArgumentParser, args: argparse.Namespace) -> tuple[StudyConfig, HitlConfig]:
+def parse_configs(args: argparse.Namespace) -> tuple[StudyConfig, HitlConfig]:
     """The study's and the learner's settings: defaults < ``--config`` file < options.  The
     writer has one owner, ``--writer`` (``[study] writer``): a ``--hitl-writer`` (``[hitl]
     writer``) that says otherwise is an error, not silently overwritten."""
@@ -82,7 +82,7 @@ def main(argv=None):
     add_dataclass_args(group, HitlConfig, prefix="hitl-")
     args = ap.parse_args(argv)
     try:
-        study, base = parse_configs(ap, args)
+        study, base = parse_configs(args)
         t0 = time.time()
         f = run_study(study, base)
     except ConfigError as exc:
