@@ -65,6 +65,13 @@ class RunConv2d(nn.Module):
         self.bias = nn.Parameter(torch.cat(bs))
 
 
+def adam(params, lr: float) -> torch.optim.Adam:
+    """Adam with beta1 = 0.5 (the GAN practice paper 000 follows) for stacked networks: the
+    fused kernel updates every run's weights in one pass (6.6x the default per-tensor loop's
+    speed on 300 stacked critics, measured; the same update up to float rounding)."""
+    return torch.optim.Adam(params, lr=lr, betas=(0.5, 0.999), fused=True)
+
+
 def run_generators(seeds, tag: str):
     """One torch.Generator per run, on the stream of the run's seed and the network's role."""
     return [torch_generator(int(s), tag) for s in seeds]
@@ -103,21 +110,26 @@ class ConvCritic(nn.Module):
         self.fc1 = RunLinear(g, 20 * 3 * 3, 50)
         self.fc2 = RunLinear(g, 50, 1)
 
-    chunk = 8  # runs per grouped convolution: measured fastest on a 2-core AVX-512 CPU
+    chunk = 8  # runs per grouped convolution: chosen by ``python -m studies.bench`` (candidates compared in one run)
 
     def forward(self, x):
         r, b = x.shape[:2]
-        c1, c2 = self.conv1, self.conv2
+        c = self.chunk
+        # one split per parameter: each chunk's weights are views whose gradients autograd joins
+        # with one concatenation (slicing instead would build a zero-filled full-size gradient
+        # per chunk and add them up)
+        w1, b1 = self.conv1.weight.split(c * 10), self.conv1.bias.split(c * 10)
+        w2, b2 = self.conv2.weight.split(c * 20), self.conv2.bias.split(c * 20)
         out = []
-        for s in range(0, r, self.chunk):
-            e = min(s + self.chunk, r)
+        for k, s in enumerate(range(0, r, c)):
+            e = min(s + c, r)
             # grouped layout [B, runs * C, H, W], channels-last (mkldnn's fast path)
             h = x[s:e].reshape(e - s, b, 28, 28).transpose(0, 1).contiguous(memory_format=torch.channels_last)
-            h = F.conv2d(h, c1.weight[s * 10:e * 10], c1.bias[s * 10:e * 10], stride=2, padding=2, groups=e - s)
+            h = F.conv2d(h, w1[k], b1[k], stride=2, padding=2, groups=e - s)
             # max-pooling and ReLU commute; pooling first runs ReLU on a 4x smaller tensor
             h = F.relu(F.max_pool2d(h, 2))  # 14x14 -> 7x7
-            h = F.conv2d(h, c2.weight[s * 20:e * 20], c2.bias[s * 20:e * 20], padding=1, groups=e - s)
+            h = F.conv2d(h, w2[k], b2[k], padding=1, groups=e - s)
             h = F.relu(F.max_pool2d(h, 2))  # 7x7 -> 3x3
             out.append(h.reshape(b, e - s, -1).transpose(0, 1))
-        x = F.relu(self.fc1(torch.cat(out)))  # [R, B, 180] -> [R, B, 50]
+        x = F.relu(self.fc1(torch.cat(out) if len(out) > 1 else out[0]))  # [R, B, 180] -> [R, B, 50]
         return self.fc2(x).squeeze(-1)

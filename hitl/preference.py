@@ -22,7 +22,7 @@ import torch
 from tensordict import TensorDict
 
 from hitl.losses import PreferenceLoss
-from hitl.networks import ConvCritic
+from hitl.networks import ConvCritic, adam
 from hitl.runs import RunSpec
 from sim.seeding import stream_seed
 
@@ -123,40 +123,54 @@ class PreferenceLearner(AnsweredPairs):
     def __init__(self, seeds, ensemble: int = 1, lr: float = 1e-3):
         self.P, self.E = len(seeds), int(ensemble)
         self.net = ConvCritic([stream_seed(s, e) for s in seeds for e in range(self.E)], "H")
-        self.opt = torch.optim.Adam(self.net.parameters(), lr=lr, betas=(0.5, 0.999))
+        self.opt = adam(self.net.parameters(), lr)
         self.loss = PreferenceLoss(self.net)
         self._init_pairs()
+
+    def _answered(self):
+        """Every run's answered pairs in one store, rebuilt only when answers came in since the
+        last fit: images ``[2 n, 1, 28, 28]`` (pair k's left at 2k, its right at 2k + 1), ``mu
+        [n]`` and each run's first pair in it."""
+        counts = tuple(self.count(p) for p in range(self.P))
+        if getattr(self, "_store_counts", None) != counts:
+            images = [np.stack([a for lr in zip(pr["left"], pr["right"]) for a in lr]) for pr in self.pairs if pr["mu"]]
+            self._store = (torch.as_tensor(np.concatenate(images)) if images else torch.zeros(0, 1, 28, 28),
+                           torch.as_tensor([m for pr in self.pairs for m in pr["mu"]], dtype=torch.float32),
+                           np.concatenate([[0], np.cumsum(counts)[:-1]]))
+            self._store_counts = counts
+        return self._store
 
     def fit(self, steps: int, batch: int, gen: torch.Generator, only=None) -> float:
         """Adam steps on eq. 2.  ``only``: per run, the pair indices to train on (Algorithm 1 as
         printed: just this round's pairs, all of them in every step); default: minibatches of
-        ``batch`` pairs drawn from every answer so far.  Returns the last minibatch accuracy."""
+        ``batch`` pairs drawn with replacement from every answer so far (each member its own
+        draws, a bootstrap).  A pair drawn c times in a minibatch is computed once with weight
+        c: the same loss as c copies, without c - 1 of the forward and backward passes.
+        Returns the last minibatch accuracy."""
         P, E = self.P, self.E
-        data = {}
-        for p in range(P):
-            idx = range(self.count(p)) if only is None else only[p]
-            idx = list(idx)
-            if idx:
-                pr = self.pairs[p]
-                data[p] = (torch.as_tensor(np.stack([pr["left"][i] for i in idx])),
-                           torch.as_tensor(np.stack([pr["right"][i] for i in idx])),
-                           torch.as_tensor([pr["mu"][i] for i in idx], dtype=torch.float32))
-        if not data:
+        images, mus, first = self._answered()
+        chosen = {p: torch.as_tensor(list(range(self.count(p)) if only is None else only[p]), dtype=torch.long)
+                  for p in range(P)}
+        chosen = {p: c for p, c in chosen.items() if len(c)}
+        if not chosen:
             return float("nan")
-        m = batch if only is None else max(len(v[2]) for v in data.values())
         acc = float("nan")
         for _ in range(steps):
-            left = torch.zeros(P * E, m, 1, 28, 28)
-            right = torch.zeros_like(left)
-            mu = torch.full((P * E, m), 0.5)
-            w = torch.zeros(P * E, m)
-            for p, (lt, rt, mt) in data.items():
+            rows = []  # (member row, distinct pairs in the store, their multiplicity)
+            for p, pool in chosen.items():
                 for e in range(E):
-                    j = p * E + e
-                    sel = torch.randint(len(mt), (m,), generator=gen) if only is None else torch.arange(len(mt))
-                    n = len(sel)
-                    left[j, :n], right[j, :n], mu[j, :n], w[j, :n] = lt[sel], rt[sel], mt[sel], 1.0
-            out = self.loss(TensorDict(left=left, right=right, mu=mu, weight=w))
+                    if only is None:
+                        pick, times = torch.randint(len(pool), (batch,), generator=gen).unique(return_counts=True)
+                        rows.append((p * E + e, int(first[p]) + pool[pick], times.float()))
+                    else:
+                        rows.append((p * E + e, int(first[p]) + pool, torch.ones(len(pool))))
+            m = max(len(k) for _, k, _ in rows)
+            pair = torch.zeros(P * E, m, dtype=torch.long)  # padding: pair 0 with weight 0
+            w = torch.zeros(P * E, m)
+            for j, k, times in rows:
+                pair[j, :len(k)], w[j, :len(k)] = k, times
+            both = images[torch.cat([2 * pair, 2 * pair + 1], 1)]  # [P E, 2 m, 1, 28, 28]: lefts, then rights
+            out = self.loss(TensorDict(left=both[:, :m], right=both[:, m:], mu=mus[pair], weight=w))
             self.opt.zero_grad()
             out["loss_preference"].backward()
             self.opt.step()

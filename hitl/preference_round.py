@@ -24,6 +24,7 @@ from typing import Mapping, Sequence
 import numpy as np
 import torch
 
+from hitl.clock import PartClock
 from hitl.feedback import FeedbackSource, Query, answer_all, quantize
 from hitl.preference import PreferenceModel
 from hitl.selection import SELECTIONS, select_pairs
@@ -59,6 +60,7 @@ class PreferenceRound:
         self.model, self.sources, self.askers = model, sources, list(askers)
         self.K, self.selection = int(K), selection
         self.h_steps, self.h_batch, self.h_replay = int(h_steps), int(h_batch), bool(h_replay)
+        self.clock = PartClock()  # CPU seconds of select, gather (users and log) and fit
 
     def __call__(self, iteration: int, images: torch.Tensor, rngs: Sequence[np.random.Generator],
                  fit_generator: torch.Generator, trajectories: torch.Tensor | None = None,
@@ -67,9 +69,12 @@ class PreferenceRound:
         ``trajectories [P, n, N_p, 3]``, kept with the answers).  ``rngs[p]`` draws run p's
         pairs; ``fit_generator`` H's minibatches.  ``round_index`` of ``rounds`` numbers the
         queries for a person's progress line.  Returns the answers asked and H's accuracy."""
-        queries = self.select(iteration, images, rngs, trajectories)
-        new = self.gather_and_add(queries, round_index, rounds)
-        acc = self.model.fit(self.h_steps, self.h_batch, fit_generator, only=None if self.h_replay else new)
+        with self.clock("select"):
+            queries = self.select(iteration, images, rngs, trajectories)
+        with self.clock("gather"):
+            new = self.gather_and_add(queries, round_index, rounds)
+        with self.clock("fit"):
+            acc = self.model.fit(self.h_steps, self.h_batch, fit_generator, only=None if self.h_replay else new)
         return {"answers": sum(len(q) for q in queries.values()), "h_accuracy": acc}
 
     # -- 1. select (line 5) -------------------------------------------------------------------

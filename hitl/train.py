@@ -29,12 +29,13 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.collectors import Collector
 
+from hitl.clock import PartClock
 from hitl.config import HitlConfig
 from hitl.feedback import FeedbackSource
 from hitl.log import ComparisonLog, LoggedSource
 from hitl.losses import (DiscriminatorLoss, GeneratorLoss, alpha_schedule, combined_reward, knn_entropy_reward,
                          standardize_rewards)
-from hitl.networks import ConvCritic, Generator
+from hitl.networks import ConvCritic, Generator, adam
 from hitl.policy import make_policy, sample_actions
 from hitl.preference import PreferenceLearner, PreferenceModelFactory
 from hitl.preference_round import Asker, PreferenceRound
@@ -48,10 +49,6 @@ from sim.seeding import numpy_rng, stream_seed, torch_generator
 #   "z" [R, N, z_dim], "action" [R, N, N_p, 3] (the raw samples), ("next", "image") [R, N, 1, 28, 28],
 #   and "reward" [R, N], set at training time from the current D and H (eq. 12).
 IMAGE = ("next", "image")
-
-
-def _adam(params, lr):
-    return torch.optim.Adam(params, lr=lr, betas=(0.5, 0.999))
 
 
 class Algorithm2:
@@ -107,12 +104,15 @@ class Algorithm2:
             self.preference_round = PreferenceRound(
                 self.pref, self.sources, [Asker(s.run, s.user, s.numeral) for s in pspecs], cfg.K, cfg.selection,
                 cfg.h_steps, cfg.h_batch, cfg.h_replay)
-        self.opt_G = _adam(self.G.parameters(), cfg.lr_G)
-        self.opt_D = _adam(self.D.parameters(), cfg.lr_D)
+        self.opt_G = adam(self.G.parameters(), cfg.lr_G)
+        self.opt_D = adam(self.D.parameters(), cfg.lr_D)
         self.loss_D = DiscriminatorLoss(self.D, (cfg.real_label_lo, cfg.real_label_hi),
                                         (cfg.fake_label_lo, cfg.fake_label_hi))
         self.history: list[dict] = []
         self.iteration = 0
+        # CPU seconds per part of Algorithm 2 (collect, discriminator, preference, reward,
+        # generator), for the speed report and the study's cost
+        self.clock = PartClock()
         self._writer_kwargs = writer_kwargs or {}
         self.env = WritingEnv(cfg.writer, batch_size=self.R * cfg.N, n_points=cfg.N_p, z_dim=cfg.z_dim,
                               numerals=np.repeat([s.numeral for s in self.specs], cfg.N),
@@ -131,46 +131,56 @@ class Algorithm2:
         if self._collector is None:
             # the collector resets the env once when built: that draw is iteration i's noise
             self.env.set_seed(stream_seed(cfg.seed, i - 1, "z"))
+            # one env step is one batch: the batch is consumed within its iteration, so the
+            # collector may hand back its own buffer (return_same_td) and skip trajectory ids
             self._collector = Collector(self.env, self.policy, frames_per_batch=self.R * cfg.N,
-                                        total_frames=-1, auto_register_policy_transforms=False)
+                                        total_frames=-1, auto_register_policy_transforms=False,
+                                        return_same_td=True, track_traj_ids=False)
             self._iter = iter(self._collector)
         self.env.set_seed(stream_seed(cfg.seed, i, "z"))  # noise of iteration i + 1
-        torch.manual_seed(stream_seed(cfg.seed, i, "xi"))  # the policy's sampling
+        # the policy's sampling (the CPU generator alone: torch.manual_seed would also queue
+        # seeds for CUDA, XPU and MTIA, formatting a stack trace each time, 1 ms per iteration)
+        torch.default_generator.manual_seed(stream_seed(cfg.seed, i, "xi"))
         return next(self._iter).reshape(self.R, cfg.N)
 
     # -- one iteration ----------------------------------------------------------------------
     def step(self, i: int) -> dict:
-        cfg, R, N = self.cfg, self.R, self.cfg.N
-        batch = self._collect(i)
+        cfg, R, N, clock = self.cfg, self.R, self.cfg.N, self.clock
+        with clock("collect"):
+            batch = self._collect(i)
         images = batch[IMAGE]
         metrics = {"iteration": i}
 
         # lines 4-5: the discriminator, eq. 7, trained d_steps times (section III-C)
-        gen = torch_generator(cfg.seed, i, "D")
-        m = cfg.d_batch_size
-        for step in range(cfg.d_steps):
-            idx = [torch.randint(len(x), (m,), generator=gen) for x in self.real]
-            real = torch.stack([x[j] for x, j in zip(self.real, idx)])
-            start = (step * m) % N  # the written images, split over the steps (wrapping round)
-            fake = images[:, (torch.arange(m) + start) % N]
-            out = self.loss_D(TensorDict(real=real, fake=fake), generator=gen)
-            self.opt_D.zero_grad()
-            out["loss_discriminator"].backward()
-            self.opt_D.step()
-        metrics.update(d_real=float(out["d_real"]), d_fake=float(out["d_fake"]))
+        with clock("discriminator"):
+            gen = torch_generator(cfg.seed, i, "D")
+            m = cfg.d_batch_size
+            for step in range(cfg.d_steps):
+                idx = [torch.randint(len(x), (m,), generator=gen) for x in self.real]
+                real = torch.stack([x[j] for x, j in zip(self.real, idx)])
+                start = (step * m) % N  # the written images, split over the steps (wrapping round)
+                fake = images[:, (torch.arange(m) + start) % N]
+                out = self.loss_D(TensorDict(real=real, fake=fake), generator=gen)
+                self.opt_D.zero_grad()
+                out["loss_discriminator"].backward()
+                self.opt_D.step()
+            metrics.update(d_real=float(out["d_real"]), d_fake=float(out["d_fake"]))
 
         # lines 6-9: human-machine interaction and the preference network (Algorithm 1)
         if self.preference_round is not None and i > cfg.H and i % cfg.S == 0:
-            metrics.update(self._preference_round(i, batch))
+            with clock("preference"):
+                metrics.update(self._preference_round(i, batch))
 
         # lines 10-11: combined reward, eq. 12 with alpha from eq. 13
-        reward, alpha = self.reward(i, images)
-        batch.set("reward", reward)
+        with clock("reward"):
+            reward, alpha = self.reward(i, images)
+            batch.set("reward", reward)
         # line 12: the generator, eq. 11
-        out_g = self.loss_G(batch)
-        self.opt_G.zero_grad()
-        out_g["loss_generator"].backward()
-        self.opt_G.step()
+        with clock("generator"):
+            out_g = self.loss_G(batch)
+            self.opt_G.zero_grad()
+            out_g["loss_generator"].backward()
+            self.opt_G.step()
         metrics.update(alpha=alpha, empty=float(images.flatten(2).amax(-1).eq(0).float().mean()))
         self.history.append(metrics)
         return metrics

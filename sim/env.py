@@ -103,18 +103,14 @@ class WritingEnv(EnvBase):
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         result = self.writer.write(tensordict["action"])
         b = self.batch_size[0]
-        # the episode is over: the next observation repeats this one's noise and targets (no
-        # draw here, so the noise of the next episode comes from the reset alone)
-        done = torch.zeros(b, 1, dtype=torch.bool)
-        nxt = TensorDict(dict(z=tensordict["z"].clone(), numeral=tensordict["numeral"].clone(), done=done,
-                              terminated=done.clone(), truncated=done.clone(), **self._blank()),
-                         batch_size=self.batch_size)
-        nxt.update(dict(image=torch.from_numpy(result.images), tip_path=torch.from_numpy(result.tip_paths),
-                        reached=torch.from_numpy(result.reached),
-                        empty=torch.from_numpy(result.empty), reward=torch.zeros(b, 1)))
+        # the episode is over (done, terminated): the next observation repeats this one's noise
+        # and targets (no draw here, so the noise of the next episode comes from the reset alone)
         done = torch.ones(b, 1, dtype=torch.bool)
-        nxt.update(dict(done=done, terminated=done.clone(), truncated=torch.zeros_like(done)))
-        return nxt
+        return TensorDict(dict(z=tensordict["z"].clone(), numeral=tensordict["numeral"].clone(),
+                               image=torch.from_numpy(result.images), tip_path=torch.from_numpy(result.tip_paths),
+                               reached=torch.from_numpy(result.reached), empty=torch.from_numpy(result.empty),
+                               reward=torch.zeros(b, 1), done=done, terminated=done.clone(),
+                               truncated=torch.zeros_like(done)), batch_size=self.batch_size)
 
     def close(self, *args, **kwargs):
         self.writer.close()

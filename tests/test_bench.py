@@ -1,12 +1,17 @@
-"""The speed report's arithmetic floor: the FLOPs counted layer by layer in ``studies.bench``
+"""The speed report's arithmetic floor (``studies.bench``): the FLOPs it counts layer by layer
 are the FLOPs torch's own counter sees in a real step of Algorithm 2 (one run, so that no
-grouped convolution meets the counter's blind spot for groups in the backward pass)."""
+grouped convolution meets the counter's blind spot for groups in the backward pass); the
+products behind them are the layers' own; the critic's formulations agree."""
 import pytest
+import torch
 
 from hitl.config import HitlConfig
 from hitl.runs import RunSpec
 from hitl.train import Algorithm2
-from studies.bench import counted_step_flops, iteration_flops
+from studies.bench import counted_step_flops
+from studies.bench.floor import CRITIC, fwd_bwd_flops, layer_flops, products
+from studies.bench.formulations import candidates
+from studies.bench.timing import iteration_floors, round_floors, schedule
 from tests_support import InkRater
 
 
@@ -24,5 +29,35 @@ def test_floor_flops_are_the_flops_torch_counts(preference, cfg):
         counted = counted_step_flops(algo, 1)  # a regular iteration (i <= H)
     finally:
         algo.close()
-    parts = iteration_flops(cfg, preference)
-    assert counted == sum(v for k, v in parts.items() if not k.startswith("_"))
+    parts = iteration_floors(cfg, 1, int(preference), after_h=False, peak=1e12)
+    assert counted == sum(f.flops for f in parts.values())
+
+
+def test_the_products_of_a_pass_are_its_flops():
+    # forward: 2 M K N per layer and image; backward adds the weights' gradient of every layer
+    # and the input's of all but the first
+    assert sum(p.flops for p in products(CRITIC, 3, 5, backward=False)) == 3 * 5 * sum(layer_flops(CRITIC))
+    assert sum(p.flops for p in products(CRITIC, 3, 5, backward=True)) == 3 * 5 * fwd_bwd_flops(CRITIC)
+    conv1 = products(CRITIC, 2, 4, backward=True)[:2]
+    assert [(p.m, p.k, p.n) for p in conv1] == [(4 * 196, 25, 10), (25, 4 * 196, 10)]
+
+
+def test_h_training_floor_counts_distinct_pairs():
+    cfg = HitlConfig()
+    # with 10 answers and 32 draws about 9.6 distinct pairs are computed, not 32
+    few, many = (round_floors(cfg, 1, n, peak=1e12)["fit"].flops for n in (10, 10_000))
+    per_image = cfg.h_steps * cfg.ensemble * fwd_bwd_flops(CRITIC)
+    assert few == per_image * round(2 * 10 * (1 - 0.9 ** 32))
+    assert many == per_image * round(2 * 10_000 * (1 - (1 - 1e-4) ** 32))
+    assert schedule(cfg) == {"before_h": 501, "after_h": 270, "rounds": 29}
+
+
+def test_critic_formulations_compute_the_same_function():
+    from hitl.networks import ConvCritic
+
+    net = ConvCritic(list(range(10)), "D")
+    x = torch.rand(10, 6, 1, 28, 28, generator=torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        ref = net(x)
+        for name, f in candidates(10).items():
+            torch.testing.assert_close(f(net, x), ref, rtol=1e-5, atol=1e-5, msg=name)

@@ -58,3 +58,62 @@ def test_a_round_asks_each_user_once_numbers_the_pairs_and_trains_h(selection):
 def test_a_round_refuses_a_user_without_a_source():
     with pytest.raises(ValueError, match="no feedback source for user"):
         PreferenceRound(PreferenceLearner([1]), {}, [Asker("ada/3/s0", "ada", 3)], K=2)
+
+
+def test_stacked_critics_compute_each_run_as_it_would_alone():
+    """hitl.networks: run r of a stack has its own weights; its outputs and gradients are those
+    of the same network alone (up to float rounding: the chunks' kernels differ)."""
+    import torch
+
+    from hitl.networks import ConvCritic
+
+    seeds = list(range(11))  # more than one chunk, the last one short
+    stack = ConvCritic(seeds, "D")
+    x = torch.rand(11, 7, 1, 28, 28, generator=torch.Generator().manual_seed(1))
+    w = torch.randn(11, 7, generator=torch.Generator().manual_seed(2))
+    (stack(x) * w).sum().backward()
+    for r in (0, 7, 10):
+        alone = ConvCritic([seeds[r]], "D")
+        out = alone(x[r:r + 1])
+        (out * w[r:r + 1]).sum().backward()
+        torch.testing.assert_close(out, stack(x)[r:r + 1], rtol=1e-5, atol=1e-6)
+        for (name, p), q in zip(alone.named_parameters(), stack.parameters()):
+            # every parameter is run-major: run r's block is its r-th of 11
+            torch.testing.assert_close(p.grad.reshape(-1), q.grad.reshape(11, -1)[r], rtol=1e-4, atol=1e-6, msg=name)
+
+
+def test_h_computes_a_pair_drawn_twice_once_with_the_same_gradient():
+    """PreferenceLearner.fit: a minibatch drawn with replacement, each distinct pair computed
+    once and weighted by its count, has the gradient of the minibatch with its copies."""
+    import numpy as np
+    import torch
+    from tensordict import TensorDict
+
+    from hitl.losses import PreferenceLoss
+    from hitl.networks import ConvCritic
+    from hitl.preference import PreferenceLearner
+
+    rng = np.random.default_rng(0)
+    h = PreferenceLearner([5, 6], ensemble=2)
+    for p, n in ((0, 6), (1, 40)):  # few answers: many copies in a minibatch of 32
+        for _ in range(n):
+            h.add(p, rng.random((1, 28, 28), dtype=np.float32), rng.random((1, 28, 28), dtype=np.float32),
+                  float(rng.choice([0.0, 0.5, 1.0])))
+    ref = ConvCritic([0, 0, 0, 0], "H")
+    ref.load_state_dict(h.net.state_dict())
+    grads = {}
+    h.opt.step = lambda: grads.update({n: p.grad.clone() for n, p in h.net.named_parameters()})
+    h.fit(1, 32, torch.Generator().manual_seed(3))
+    # the reference: every draw computed, copies and all, in the order fit draws them
+    gen = torch.Generator().manual_seed(3)
+    left, right, mu = torch.zeros(4, 32, 1, 28, 28), torch.zeros(4, 32, 1, 28, 28), torch.zeros(4, 32)
+    for p in range(2):
+        pr = h.pairs[p]
+        for e in range(2):
+            sel = torch.randint(h.count(p), (32,), generator=gen)
+            left[2 * p + e] = torch.as_tensor(np.stack([pr["left"][i] for i in sel]))
+            right[2 * p + e] = torch.as_tensor(np.stack([pr["right"][i] for i in sel]))
+            mu[2 * p + e] = torch.as_tensor([pr["mu"][i] for i in sel])
+    PreferenceLoss(ref)(TensorDict(left=left, right=right, mu=mu))["loss_preference"].backward()
+    for n, p in ref.named_parameters():
+        torch.testing.assert_close(grads[n], p.grad, rtol=1e-4, atol=1e-7, msg=n)
