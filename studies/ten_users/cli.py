@@ -52,8 +52,19 @@ def run_study(study: StudyConfig, base: HitlConfig | None = None) -> dict:
     dirs = run_training(study, plan_jobs(study, cfg, runs, out))
     t_train = time.time() - t0
     images, meta = load_results(dirs)
-    findings = write_report(study, cfg, evaluate(study, cfg, users, images, meta), images, meta, out)
-    findings["wall_seconds"] = {"training": t_train, "total": time.time() - t0}
+    t1, c1 = time.time(), time.process_time()
+    ev = evaluate(study, cfg, users, images, meta)
+    t2, c2 = time.time(), time.process_time()
+    findings = write_report(study, cfg, ev, images, meta, out)
+    findings["wall_seconds"] = {"training": t_train, "evaluation": t2 - t1, "report": time.time() - t2,
+                                "total": time.time() - t0}
+    # CPU seconds: each group's parts of Algorithm 2 (summed over groups), then this process's
+    # evaluation and report
+    parts = {}
+    for g in meta["cpu_seconds"]:
+        for k, v in g.items():
+            parts[k] = parts.get(k, 0.0) + v
+    findings["cpu_seconds"] = {"training_by_part": parts, "evaluation": c2 - c1, "report": time.process_time() - c2}
     json.dump(findings, open(out / "findings.json", "w"), indent=1, default=float)
     return findings
 

@@ -20,7 +20,7 @@ D_ONLY = ""  # the discriminator-only framework's user: run_name(D_ONLY, d, s) i
 
 def load_results(dirs: list[Path]) -> tuple[dict[str, np.ndarray], dict]:
     """Each run's final writing ``{run: [n, 1, 28, 28]}`` and the groups' metadata."""
-    images, meta = {}, {"h_accuracy": {}, "curves": [], "answers": {}, "seconds": []}
+    images, meta = {}, {"h_accuracy": {}, "curves": [], "answers": {}, "seconds": [], "cpu_seconds": []}
     for d in dirs:
         info = json.load(open(d / RESULT))
         arr = np.load(d / "result.npz")["images"].astype(np.float32) / 255
@@ -30,6 +30,7 @@ def load_results(dirs: list[Path]) -> tuple[dict[str, np.ndarray], dict]:
         meta["answers"].update(info["answers"])
         meta["curves"].append(info["curves"])
         meta["seconds"].append(info["seconds"])
+        meta["cpu_seconds"].append(info.get("cpu_seconds_by_part", {}))
     return images, meta
 
 

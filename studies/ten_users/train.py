@@ -85,7 +85,7 @@ def train_group(job: GroupJob) -> str:
     done = gdir / RESULT
     if done.exists():
         return str(gdir)
-    t0 = time.time()
+    t0, c0 = time.time(), time.process_time()
     specs, cfg = list(job.specs), job.hitl
     panel = {u.name: u for u in load_panel(job.panel or None)}
     sources = dict(panel)
@@ -118,7 +118,11 @@ def train_group(job: GroupJob) -> str:
     }
     json.dump({"runs": job.runs, "h_accuracy": h_acc, "curves": curves,
                "answers": {s.run: log.count(s.run) for s in specs if s.preference},
-               "seconds": time.time() - t0}, open(gdir / ".result.tmp", "w"))
+               "seconds": time.time() - t0, "cpu_seconds": time.process_time() - c0,
+               "cpu_seconds_by_part": {**algo.clock.snapshot(),
+                                       **({f"preference: {k}": v for k, v in algo.preference_round.clock.snapshot().items()}
+                                          if algo.preference_round is not None else {})}},
+              open(gdir / ".result.tmp", "w"))
     os.replace(gdir / ".result.tmp", done)
     algo.close()
     log.close()
