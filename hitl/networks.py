@@ -68,7 +68,8 @@ class RunConv2d(nn.Module):
 def adam(params, lr: float) -> torch.optim.Adam:
     """Adam with beta1 = 0.5 (the GAN practice paper 000 follows) for stacked networks: the
     fused kernel updates every run's weights in one pass (6.6x the default per-tensor loop's
-    speed on 300 stacked critics, measured; the same update up to float rounding)."""
+    speed on 300 stacked critics, measured; the same update in another order of float
+    operations, so its bits differ)."""
     return torch.optim.Adam(params, lr=lr, betas=(0.5, 0.999), fused=True)
 
 
