@@ -92,6 +92,13 @@ class HitlConfig:
             raise ConfigError(f"diversity_k must satisfy 1 <= diversity_k < N={self.N}; got {self.diversity_k}")
         if self.Sigma <= 0:
             raise ConfigError(f"Sigma must be positive; got {self.Sigma}")
+        for name in ("lr_G", "lr_D", "lr_H"):
+            if not 0 < getattr(self, name) < float("inf"):  # NaN fails too
+                raise ConfigError(f"{name} must be a positive finite learning rate; got {getattr(self, name)}")
+        for kind in ("real", "fake"):  # label smoothing draws from [lo, hi] (section III-C, method 2)
+            lo, hi = getattr(self, f"{kind}_label_lo"), getattr(self, f"{kind}_label_hi")
+            if not lo <= hi:
+                raise ConfigError(f"{kind}_label_lo must be <= {kind}_label_hi; got {lo} > {hi}")
         if self.selection == "active" and self.ensemble < 2:
             raise ConfigError("active selection needs an ensemble of at least 2 preference networks")
 

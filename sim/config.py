@@ -3,52 +3,80 @@ package (the learner's ``HitlConfig``, the studies' configs, the strokes studies
 
 Precedence: a dataclass's defaults < a config file (``--config FILE``, optionally one
 ``[section]`` of it) < ``--field value`` options.  Any unknown field, of a file or of an
-override, raises :class:`ConfigError` naming it, and so does a value of the wrong type.
+override, raises :class:`ConfigError` naming it, and so does a value of the wrong type: a
+field is exactly of its type (``d_steps = true`` is not an integer, ``seeds = 0`` not the
+string ``"0"``), and a float is finite (no NaN or infinity).  A file's tables are checked
+against the sections a command reads (:func:`check_sections`: ``[studdy]`` is an error).
 """
 from __future__ import annotations
 
 import argparse
 import dataclasses
 import json
+import math
 import tomllib
 from dataclasses import fields
 from pathlib import Path
-from typing import Any, get_type_hints
+from typing import Any, Iterable, get_type_hints
+
+from sim.errors import UserError
 
 
-class ConfigError(ValueError):
+class ConfigError(UserError, ValueError):
     """A configuration file or override that names an unknown field or a bad value."""
 
 
+_TRUE, _FALSE = ("1", "true", "yes", "on"), ("0", "false", "no", "off")
+_KINDS = {bool: "a boolean (true or false)", int: "an integer", float: "a finite number", str: "a string"}
+
 
 def _coerce(cls, name, value):
-    hints = get_type_hints(cls)
-    t = hints[name]
-    try:
-        if t is bool and isinstance(value, str):
-            if value.lower() in ("1", "true", "yes", "on"):
-                return True
-            if value.lower() in ("0", "false", "no", "off"):
-                return False
-            raise ValueError(value)
-        if t in (int, float, str, bool):
-            if t is int and isinstance(value, float) and not value.is_integer():
-                raise ValueError(value)
-            return t(value)
+    """``value`` (from a file, or a string from the command line) as the field's type, exactly."""
+    t = get_type_hints(cls)[name]
+    if t not in _KINDS:
         return value
-    except (TypeError, ValueError):
-        raise ConfigError(f"field {name!r} of {cls.__name__} expects {t.__name__}; got {value!r}") from None
+    text = value.strip() if isinstance(value, str) else None
+    out = None
+    if t is bool:
+        out = value if isinstance(value, bool) else (True if text and text.lower() in _TRUE else
+                                                     False if text and text.lower() in _FALSE else None)
+    elif t is int and not isinstance(value, bool):
+        if isinstance(value, int):
+            out = value
+        elif isinstance(value, float) and value.is_integer():
+            out = int(value)
+        elif text is not None:
+            try:
+                out = int(text)
+            except ValueError:
+                pass
+    elif t is float and not isinstance(value, bool) and isinstance(value, (int, float, str)):
+        try:
+            f = float(text if text is not None else value)
+        except (ValueError, OverflowError):
+            f = None
+        out = f if f is not None and math.isfinite(f) else None
+    elif t is str and isinstance(value, str):
+        out = value
+    if out is None:
+        raise ConfigError(f"field {name!r} of {cls.__name__} expects {t.__name__}, {_KINDS[t]}; got {value!r}")
+    return out
+
+
+def checked_fields(cls, mapping: dict[str, Any]) -> dict[str, Any]:
+    """The mapping's values as ``cls``'s field types, naming any unknown field or bad value."""
+    known = {f.name for f in fields(cls)}
+    unknown = set(mapping) - known
+    if unknown:
+        raise ConfigError(f"unknown field(s) for {cls.__name__}: {', '.join(sorted(map(str, unknown)))}; "
+                          f"known: {', '.join(sorted(known))}")
+    return {k: _coerce(cls, k, v) for k, v in mapping.items()}
 
 
 def from_mapping(cls, mapping: dict[str, Any], base=None):
     """Build ``cls`` from a mapping, naming any unknown field."""
-    known = {f.name for f in fields(cls)}
-    unknown = set(mapping) - known
-    if unknown:
-        raise ConfigError(f"unknown field(s) for {cls.__name__}: {', '.join(sorted(unknown))}; "
-                          f"known: {', '.join(sorted(known))}")
     values = dataclasses.asdict(base) if base is not None else {}
-    values.update({k: _coerce(cls, k, v) for k, v in mapping.items()})
+    values.update(checked_fields(cls, mapping))
     try:
         return cls(**values)
     except TypeError as exc:
@@ -56,15 +84,38 @@ def from_mapping(cls, mapping: dict[str, Any], base=None):
 
 
 def load_file(path) -> dict[str, Any]:
+    """A TOML (or, ending in ``.json``, JSON) config file's data: a table."""
     path = Path(path)
-    if not path.exists():
-        raise ConfigError(f"config file not found: {path}")
+    if not path.is_file():
+        raise ConfigError(f"config file not found: {path}" if not path.exists() else f"{path}: not a file")
     try:
-        if path.suffix == ".json":
-            return json.loads(path.read_text())
-        return tomllib.loads(path.read_text())
+        text = path.read_text(encoding="utf-8")
+        data = json.loads(text) if path.suffix == ".json" else tomllib.loads(text)
     except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
         raise ConfigError(f"{path}: {exc}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not UTF-8 text") from None
+    except RecursionError:
+        raise ConfigError(f"{path}: nested too deeply to be a config file") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: a config file holds tables, not a {type(data).__name__}")
+    return data
+
+
+def check_sections(path, sections: Iterable[str]) -> None:
+    """A config file whose top level holds only the tables ``sections`` (e.g. ``[study]`` and
+    ``[hitl]``): a misspelt table is an error, not silently ignored."""
+    if not path:
+        return
+    allowed = set(sections)
+    data = load_file(path)
+    unknown = sorted(set(data) - allowed)
+    if unknown:
+        raise ConfigError(f"{path}: unknown table(s) or field(s) {', '.join(map(repr, unknown))} at the top level; "
+                          f"allowed: {', '.join(f'[{s}]' for s in sorted(allowed))}")
+    for name in allowed & set(data):
+        if not isinstance(data[name], dict):
+            raise ConfigError(f"{path}: [{name}] must be a table; got {data[name]!r}")
 
 
 def add_dataclass_args(parser: argparse.ArgumentParser, cls, prefix: str = "") -> None:
@@ -75,18 +126,26 @@ def add_dataclass_args(parser: argparse.ArgumentParser, cls, prefix: str = "") -
 
 
 def resolve(cls, args: argparse.Namespace, section: str | None = None, prefix: str = "", base=None):
-    """Defaults < config file (``args.config``, optional ``[section]``) < command line."""
+    """Defaults < config file (``args.config``, optional ``[section]``) < command line.  An
+    error in the file names the file (and its table); one in an option names the option."""
     mapping: dict[str, Any] = {}
     cfg_path = getattr(args, "config", None)
     if cfg_path:
         data = load_file(cfg_path)
+        where = f"{cfg_path}" + (f" [{section}]" if section is not None else "")
         if section is not None:
             data = data.get(section, {})
             if not isinstance(data, dict):
-                raise ConfigError(f"{cfg_path}: [{section}] must be a table")
-        mapping.update(data)
+                raise ConfigError(f"{where} must be a table")
+        try:
+            mapping.update(checked_fields(cls, data))
+        except ConfigError as exc:
+            raise ConfigError(f"{where}: {exc}") from None
     for f in fields(cls):
         v = getattr(args, f"{prefix}{f.name}", None)
         if v is not None:
-            mapping[f.name] = v
+            try:
+                mapping[f.name] = _coerce(cls, f.name, v)
+            except ConfigError as exc:
+                raise ConfigError(f"--{prefix}{f.name}: {exc}") from None
     return from_mapping(cls, mapping, base=base)

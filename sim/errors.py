@@ -1,0 +1,80 @@
+"""Errors the person running a command can fix, and the one way every command tells them.
+
+A :class:`UserError` is a problem with what the command was given: an option, a config or panel
+file, a comparison log, an output folder held by another run.  An :class:`OSError` is the
+machine refusing a file: the disk is full, a folder stands where a file should, permission is
+denied.  Every command of the lab (``python -m studies.ten_users``, ``python -m hitl.ask``,
+``python -m hitl.log``, ``python -m oracles.panel``) runs inside :func:`one_error_path`: either
+kind ends the command with exit status 2 and one line on stderr that names the file, field or
+option and what is allowed; the traceback is shown only with ``--debug``.  Anything else is a
+bug in the lab and keeps its traceback.  :class:`Parser` gives argparse's own errors (an unknown
+option, a missing one) the same one line.
+"""
+from __future__ import annotations
+
+import argparse
+import errno
+import sys
+from contextlib import contextmanager
+
+EXIT_USAGE = 2  # argparse's status for a bad command line; the lab uses it for every UserError
+
+# what the machine said, and what the person can do about it
+_NO_SPACE = (errno.ENOSPC, errno.EDQUOT, errno.EFBIG)
+_HINTS = {
+    errno.EACCES: "permission denied",
+    errno.EPERM: "permission denied",
+    errno.EROFS: "the file system is read-only",
+    errno.EISDIR: "it is a folder, not a file",
+    errno.ENOTDIR: "a file stands where a folder is needed",
+    errno.EEXIST: "it already exists",
+    errno.ENOENT: "no such file or folder",
+}
+
+
+class UserError(Exception):
+    """A problem the person running the command can fix, told as one line (see module doc)."""
+
+
+def printable(text: str) -> str:
+    """``text`` on one line with every control character (newlines, terminal escape codes) shown
+    escaped, so nothing read from a file can steer the terminal."""
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in str(text).replace("\n", "; "))
+
+
+def describe_os_error(exc: OSError) -> str:
+    """One line for a file the machine refused, naming it and saying what to do."""
+    where = exc.filename if exc.filename is not None else "a file"
+    if exc.errno in _NO_SPACE:
+        return (f"{where}: no space left on the disk ({exc.strerror}); nothing half-written was kept: "
+                "free some space and run the same command again (every answer already saved is kept)")
+    why = _HINTS.get(exc.errno, exc.strerror or str(exc))
+    return f"{where}: {why}"
+
+
+def message_of(exc: BaseException) -> str:
+    return printable(describe_os_error(exc) if isinstance(exc, OSError) else str(exc))
+
+
+@contextmanager
+def one_error_path(prog: str, debug: bool = False):
+    """Run a command's body: a :class:`UserError` or :class:`OSError` ends it with exit status 2
+    and one line ``PROG: error: MESSAGE`` (re-raised as it is with ``debug``)."""
+    try:
+        yield
+    except (UserError, OSError) as exc:
+        if debug:
+            raise
+        sys.stderr.write(f"{prog}: error: {message_of(exc)}\n")
+        raise SystemExit(EXIT_USAGE) from None
+
+
+class Parser(argparse.ArgumentParser):
+    """An argument parser whose own errors are one line too (and that knows ``--debug``)."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.add_argument("--debug", action="store_true", help="show the traceback of an error")
+
+    def error(self, message):
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {printable(message)} (see --help)\n")
