@@ -252,8 +252,12 @@ class Algorithm2:
         return json.dumps({"config": asdict(self.cfg), "specs": [asdict(s) for s in self.specs]}, sort_keys=True)
 
     def save_checkpoint(self, path: str | Path) -> None:
+        import io
+
+        from sim.files import private_dir, write_atomic
+
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
+        private_dir(path.parent)
         state = {
             "identity": self._identity(), "iteration": self.iteration, "history": json.dumps(self.history),
             "G": self.G.state_dict(), "D": self.D.state_dict(), "opt_G": self.opt_G.state_dict(),
@@ -261,15 +265,26 @@ class Algorithm2:
         }
         if self.pref is not None:
             state["H"] = self.pref.state_dict()
-        tmp = path.with_suffix(f".tmp{os.getpid()}")
-        torch.save(state, tmp)
-        os.replace(tmp, path)  # atomic: a crash leaves the previous checkpoint intact
+        buffer = io.BytesIO()  # serialised in memory: a full disk fails the write below with an OSError
+        torch.save(state, buffer)
+        # owner-only, atomic: a crash or a full disk leaves the previous checkpoint intact and no temp file
+        write_atomic(path, buffer.getvalue(), private=True)
 
     def load_checkpoint(self, path: str | Path) -> None:
-        state = torch.load(path, weights_only=True)
+        from sim.files import Refused
+
+        try:
+            state = torch.load(path, weights_only=True)
+            if not isinstance(state, dict) or not isinstance(state.get("identity"), str):
+                raise TypeError("not a checkpoint of Algorithm 2")
+        except OSError:
+            raise
+        except Exception as exc:  # torch refuses it (and would advise unsafe loading): say it in one line
+            raise Refused(f"{path} is not a checkpoint this code can read ({type(exc).__name__}); move it away "
+                          "or use another output folder") from None
         if state["identity"] != self._identity():
-            raise ValueError(f"{path} was written by a different configuration or set of runs; "
-                             "use another output folder or the same settings")
+            raise Refused(f"{path} was written by a different configuration or set of runs; "
+                          "use another output folder or the same settings")
         self.G.load_state_dict(state["G"])
         self.D.load_state_dict(state["D"])
         self.opt_G.load_state_dict(state["opt_G"])
