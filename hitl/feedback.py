@@ -20,15 +20,31 @@ A source answers in one of three ways, and :func:`answer_all` asks each the way 
 
 What is shown is 8-bit (:func:`quantize`): a screen shows grey levels, the log keeps them, and
 the learner trains on exactly what was shown.
+
+A user's name (:func:`check_user_name`) keys the runs, the log, the lock of a person's session
+and the report, and is shown on the terminal: 1 to 32 ASCII letters, digits, ``_``, ``-`` and
+``.``, starting with a letter or digit (no ``/``, commas, spaces or control characters).
 """
 from __future__ import annotations
 
 import enum
+import re
 from contextlib import closing
 from dataclasses import dataclass, field
 from typing import Iterator, Protocol, Sequence, runtime_checkable
 
 import numpy as np
+
+
+USER_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,31}")
+USER_NAME_RULE = "1-32 ASCII letters, digits, '_', '-' or '.', starting with a letter or digit"
+
+
+def check_user_name(name) -> str:
+    """``name`` if it is a safe user name (see module doc), else :class:`ValueError` saying why."""
+    if not isinstance(name, str) or USER_NAME.fullmatch(name) is None:
+        raise ValueError(f"user name {name!r} is not allowed: a name is {USER_NAME_RULE}")
+    return name
 
 
 def quantize(image) -> np.ndarray:

@@ -26,7 +26,7 @@ import sys
 from pathlib import Path
 from typing import Iterator, Sequence
 
-from hitl.feedback import Answer, Given, Query, Retracted, answers_of_round
+from hitl.feedback import Answer, Given, Query, Retracted, answers_of_round, check_user_name
 from hitl.keys import KEYS, KeyReader
 from hitl.terminal_view import colour_mode, render_pair, save_pair_png
 
@@ -76,9 +76,7 @@ class TerminalSource:
 
     def __init__(self, name: str, colour: str = "auto", scale: int | str = "auto",
                  save_dir: str | Path = "pairs", stdin=None, stdout=None, resume_command: str | None = None):
-        if not name or not str(name).strip():
-            raise ValueError("a person needs a name: it is stored with every answer")
-        self.name = str(name).strip()
+        self.name = check_user_name(name)  # stored with every answer and shown on this terminal
         self.stdin = stdin if stdin is not None else sys.stdin
         self.stdout = stdout if stdout is not None else sys.stdout
         if colour not in ("auto", "truecolor", "256", "none"):
