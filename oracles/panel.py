@@ -22,18 +22,32 @@ same structure)::
     slant = { target = 0.0, scale = 8.0, units = "raw", weight = 2.0 }
 
 A malformed file raises :class:`PanelError` naming the file and the field, e.g.
-``panel.toml: users[2].axes.thickness.weight: expected a number, got 'heavy'``.
+``panel.toml: users[2].axes.thickness.weight: expected a number, got 'heavy'``; whatever a file
+holds, loading it either gives valid users or raises :class:`PanelError` (never another error,
+a hang or a user with a non-finite utility; ``tests/test_oracles_panel.py`` holds it with
+hypothesis).  What is checked:
+
+* a name is a safe user name (``hitl.feedback.check_user_name``: 1-32 ASCII letters, digits,
+  ``_ - .``, starting with a letter or digit), unique in the panel;
+* a description (and the title) one line of printable text, at most 200 characters;
+* every number finite and in its range (``oracles.users.LIMITS``): ``target`` in [-1000, 1000],
+  ``weight`` in [0, 1000], ``scale`` in [0.001, 1000], ``temperature`` in [0.001, 1000],
+  ``mistake_rate`` in [0, 1], ``both_threshold`` in [0, 1000]; the gate's ``weight``,
+  ``typical_weight`` and ``atypical`` in [0, 1000], ``illegible`` and ``confident`` in
+  [1e-6, 1] with ``illegible <= confident``; ``seed`` an integer in [0, 2**63 - 1].
 """
 from __future__ import annotations
 
-import argparse
 import json
-import math
 import tomllib
 from pathlib import Path
 
+from collections import Counter
+
+from hitl.feedback import check_user_name
 from oracles import style
-from oracles.users import UNITS, Axis, Gate, OracleUser
+from oracles.users import SEED_MAX, UNITS, Axis, Gate, OracleUser, check_description, out_of_range
+from sim.errors import Parser, UserError, one_error_path
 from sim.seeding import stream_seed
 
 DEFAULT_PANEL = Path(__file__).parent / "panels" / "default.toml"
@@ -44,7 +58,7 @@ AXIS_FIELDS = {"target", "weight", "scale", "units"}
 GATE_FIELDS = {"weight", "confident", "illegible", "typical_weight", "atypical"}
 
 
-class PanelError(ValueError):
+class PanelError(UserError, ValueError):
     """A panel file that cannot be read or does not describe valid users."""
 
 
@@ -69,6 +83,12 @@ def read_panel_data(path) -> dict:
         raise PanelError(f"{path}: not valid JSON: {exc}") from None
     except UnicodeDecodeError as exc:
         raise PanelError(f"{path}: not UTF-8 text: {exc}") from None
+    except RecursionError:
+        raise PanelError(f"{path}: nested too deeply to be a panel") from None
+    except ValueError as exc:  # e.g. an integer of more digits than Python converts
+        raise PanelError(f"{path}: not a readable panel: {exc}") from None
+    except IsADirectoryError:
+        raise PanelError(f"{path}: a folder, not a panel file") from None
     raise PanelError(f"{path}: a panel file must end in .toml or .json")
 
 
@@ -78,11 +98,11 @@ def load_panel(path: str | Path | None = None) -> list[OracleUser]:
     return parse_panel(read_panel_data(path), source=str(path))
 
 
-def _number(value, where: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise PanelError(f"{where}: expected a number, got {value!r}")
-    if not math.isfinite(value):
-        raise PanelError(f"{where}: expected a finite number, got {value!r}")
+def _number(value, where: str, key: str) -> float:
+    """A number of the panel, finite and in the range of ``key`` (``oracles.users.LIMITS``)."""
+    why = out_of_range(key, value)
+    if why:
+        raise PanelError(f"{where}: {why}")
     return float(value)
 
 
@@ -107,10 +127,7 @@ def _gate(value, where: str, base: dict | None) -> Gate | None:
     g = dict(base or {})
     g.update(_table(value, where))
     _no_unknown(g, GATE_FIELDS, where)
-    kw = {k: _number(v, f"{where}.{k}") for k, v in g.items()}
-    for k in ("weight", "typical_weight", "atypical"):
-        if kw.get(k, 0.0) < 0:
-            raise PanelError(f"{where}.{k}: must be >= 0, got {kw[k]}")
+    kw = {k: _number(v, f"{where}.{k}", f"gate.{k}") for k, v in g.items()}
     illegible = kw.get("illegible", Gate.illegible)
     confident = kw.get("confident", Gate.confident)
     if not 0.0 < illegible <= confident <= 1.0:
@@ -126,14 +143,10 @@ def _axis(measure: str, value, where: str) -> Axis:
     _no_unknown(t, AXIS_FIELDS, where)
     if "target" not in t:
         raise PanelError(f"{where}.target: missing (the preferred value of {measure})")
-    kw = {"target": _number(t["target"], f"{where}.target")}
+    kw = {"target": _number(t["target"], f"{where}.target", "target")}
     for k in ("weight", "scale"):
         if k in t:
-            kw[k] = _number(t[k], f"{where}.{k}")
-    if kw.get("weight", 1.0) < 0:
-        raise PanelError(f"{where}.weight: must be >= 0, got {kw['weight']}")
-    if kw.get("scale", 1.0) <= 0:
-        raise PanelError(f"{where}.scale: must be > 0, got {kw['scale']}")
+            kw[k] = _number(t[k], f"{where}.{k}", k)
     units = t.get("units", "z")
     if units not in UNITS:
         raise PanelError(f"{where}.units: must be one of {', '.join(map(repr, UNITS))}, got {units!r}")
@@ -143,27 +156,26 @@ def _axis(measure: str, value, where: str) -> Axis:
 def _user(raw, defaults: dict, where: str, source: str) -> OracleUser:
     u = _table(raw, where)
     name = u.get("name")
-    if not isinstance(name, str) or not name.strip():
+    if not isinstance(name, str) or not name:
         raise PanelError(f"{where}.name: required, a non-empty string; got {name!r}")
+    try:
+        check_user_name(name)
+    except ValueError as exc:
+        raise PanelError(f"{where}.name: {exc}") from None
     where = f"{where} ({name!r})"
     _no_unknown(u, USER_FIELDS, where)
-    desc = u.get("description")
-    if not isinstance(desc, str) or not desc.strip() or "\n" in desc:
-        raise PanelError(f"{where}.description: required, one line of text; got {desc!r}")
+    why = check_description(u.get("description"))
+    if why:
+        raise PanelError(f"{where}.description: {why}")
+    desc = u["description"]
     kw = {}
     for k in ("temperature", "mistake_rate", "both_threshold"):
         if k in u or k in defaults:
             src = f"{where}.{k}" if k in u else f"{source}: defaults.{k}"
-            kw[k] = _number(u.get(k, defaults.get(k)), src)
-    if kw.get("temperature", 1.0) <= 0:
-        raise PanelError(f"{where}.temperature: must be > 0, got {kw['temperature']}")
-    if not 0.0 <= kw.get("mistake_rate", 0.0) <= 1.0:
-        raise PanelError(f"{where}.mistake_rate: must lie in [0, 1], got {kw['mistake_rate']}")
-    if kw.get("both_threshold", 0.0) < 0:
-        raise PanelError(f"{where}.both_threshold: must be >= 0, got {kw['both_threshold']}")
+            kw[k] = _number(u.get(k, defaults.get(k)), src, k)
     seed = u.get("seed", stream_seed(name))
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise PanelError(f"{where}.seed: expected a non-negative integer, got {seed!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= SEED_MAX:
+        raise PanelError(f"{where}.seed: expected a non-negative integer of at most 2**63 - 1, got {seed!r}")
     base_gate = defaults.get("gate")
     if "gate" in u:
         gate = _gate(u["gate"], f"{where}.gate", base_gate if isinstance(base_gate, dict) else None)
@@ -187,16 +199,15 @@ def parse_panel(data, source: str = "panel") -> list[OracleUser]:
     """Users from panel data (the parsed TOML/JSON), with errors naming ``source`` and the field."""
     data = _table(data, source)
     _no_unknown(data, TOP_FIELDS, source)
-    if "title" in data and not isinstance(data["title"], str):
-        raise PanelError(f"{source}: title: expected a string, got {data['title']!r}")
+    if "title" in data and check_description(data["title"]):
+        raise PanelError(f"{source}: title: {check_description(data['title'])}")
     defaults = _table(data.get("defaults", {}), f"{source}: defaults")
     _no_unknown(defaults, DEFAULT_FIELDS, f"{source}: defaults")
     users = data.get("users")
     if not isinstance(users, list) or not users:
         raise PanelError(f"{source}: users: required, a non-empty list of user tables ([[users]] in TOML)")
     out = [_user(u, defaults, f"{source}: users[{i}]", source) for i, u in enumerate(users)]
-    names = [u.name for u in out]
-    dup = sorted({n for n in names if names.count(n) > 1})
+    dup = sorted(n for n, c in Counter(u.name for u in out).items() if c > 1)
     if dup:
         raise PanelError(f"{source}: users: duplicate name(s) {', '.join(map(repr, dup))}")
     return out
@@ -252,15 +263,16 @@ def save_panel(users: list[OracleUser], path, title: str | None = None) -> Path:
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(prog="python -m oracles.panel", description=__doc__.split("\n")[0])
+    ap = Parser(prog="python -m oracles.panel", description=__doc__.split("\n")[0])
     ap.add_argument("panel", nargs="?", help="panel file (default: the default ten users)")
     ap.add_argument("--dump", metavar="PATH", help="write the panel to PATH (.toml or .json) to edit")
     args = ap.parse_args(argv)
-    users = load_panel(args.panel)
-    for u in users:
-        print(u.summary())
-    if args.dump:
-        print(f"wrote {save_panel(users, args.dump)}")
+    with one_error_path(ap.prog, args.debug):
+        users = load_panel(args.panel)
+        for u in users:
+            print(u.summary())
+        if args.dump:
+            print(f"wrote {save_panel(users, args.dump)}")
 
 
 if __name__ == "__main__":

@@ -40,6 +40,12 @@ The random draw of each answer is a function of (user seed, ``query.run``,
 ``query.numeral``, ``query.iteration``, ``query.index``) only: ``np.random.default_rng`` seeded
 with ``sim.seeding.stream_seed(seed, run, numeral, iteration, index)``.  A replayed or resumed study, in any
 process and in any order, gets identical answers.
+
+**Ranges** (:data:`LIMITS`, checked on every user, from a panel file or from Python): each
+number is finite and lies in its range, within which every utility is finite (above
+:attr:`OracleUser.utility_floor` minus the gate's slopes) and the Bradley-Terry probability is
+well defined.  A user's name is a safe name (``hitl.feedback.check_user_name``); its description
+one line of printable text.
 """
 from __future__ import annotations
 
@@ -51,7 +57,7 @@ from typing import ClassVar, Sequence
 
 import numpy as np
 
-from hitl.feedback import Answer, Query
+from hitl.feedback import Answer, Query, check_user_name
 from oracles import style
 from oracles import legibility
 from oracles.images import as_images, as_numerals
@@ -62,6 +68,41 @@ TERM_MAX = math.sqrt(1.0 + CLIP * CLIP) - 1.0  # the most one unit of axis weigh
 FLOOR_MARGIN = 1.0  # illegible images sit at least this far below every legible one
 UNITS = ("z", "raw")
 ANSWERS = (Answer.LEFT, Answer.RIGHT, Answer.BOTH, Answer.NEITHER)  # columns of answer_probabilities
+# the sane range of every parameter (see module doc), [lo, hi]
+LIMITS = {
+    "target": (-1e3, 1e3),  # z units: spreads of ordinary handwriting; raw: the measurement's own (degrees)
+    "weight": (0.0, 1e3),
+    "scale": (1e-3, 1e3),
+    "temperature": (1e-3, 1e3),
+    "mistake_rate": (0.0, 1.0),
+    "both_threshold": (0.0, 1e3),
+    "gate.weight": (0.0, 1e3),
+    "gate.typical_weight": (0.0, 1e3),
+    "gate.atypical": (0.0, 1e3),
+    "gate.confident": (1e-6, 1.0),
+    "gate.illegible": (1e-6, 1.0),
+}
+SEED_MAX = 2**63 - 1
+DESCRIPTION_MAX = 200  # characters
+
+
+def out_of_range(key: str, value) -> str | None:
+    """Why ``value`` is not a valid ``key`` of :data:`LIMITS` (None: it is)."""
+    lo, hi = LIMITS[key]
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        return f"expected a number, got {value!r}"
+    try:
+        ok = lo <= float(value) <= hi  # NaN fails; an int too large for a float raises
+    except OverflowError:
+        ok = False
+    return None if ok else f"must be a finite number in [{lo:g}, {hi:g}], got {value!r}"
+
+
+def check_description(text) -> str | None:
+    """Why ``text`` is not a user's description (None: it is): one line of printable text."""
+    if not isinstance(text, str) or not text.strip() or len(text) > DESCRIPTION_MAX or not text.isprintable():
+        return f"required, one line of printable text of at most {DESCRIPTION_MAX} characters; got {text!r}"
+    return None
 
 
 @dataclass(frozen=True)
@@ -80,13 +121,9 @@ class Axis:
         if self.units not in UNITS:
             raise ValueError(f"axis {self.measure}: units must be 'z' or 'raw'; got {self.units!r}")
         for name in ("target", "weight", "scale"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise ValueError(f"axis {self.measure}: {name} must be a finite number; got {v!r}")
-        if self.weight < 0:
-            raise ValueError(f"axis {self.measure}: weight must be >= 0; got {self.weight}")
-        if self.scale <= 0:
-            raise ValueError(f"axis {self.measure}: scale must be > 0; got {self.scale}")
+            why = out_of_range(name, getattr(self, name))
+            if why:
+                raise ValueError(f"axis {self.measure}: {name} {why}")
 
     def distance(self, values: np.ndarray, numerals: np.ndarray) -> np.ndarray:
         """Signed distance from the target in scales, clipped to [-CLIP, CLIP] (NaN -> CLIP)."""
@@ -114,13 +151,9 @@ class Gate:
 
     def __post_init__(self):
         for name in ("weight", "confident", "illegible", "typical_weight", "atypical"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise ValueError(f"gate {name} must be a finite number; got {v!r}")
-        if self.weight < 0 or self.typical_weight < 0:
-            raise ValueError(f"gate weights must be >= 0; got {self.weight}, {self.typical_weight}")
-        if self.atypical < 0:
-            raise ValueError(f"gate atypical must be >= 0; got {self.atypical}")
+            why = out_of_range(f"gate.{name}", getattr(self, name))
+            if why:
+                raise ValueError(f"gate {name} {why}")
         if not 0.0 < self.illegible <= self.confident <= 1.0:
             raise ValueError(f"gate needs 0 < illegible <= confident <= 1; got illegible="
                              f"{self.illegible}, confident={self.confident}")
@@ -180,22 +213,24 @@ class OracleUser:
     kind: ClassVar[str] = "oracle"
 
     def __post_init__(self):
-        if not isinstance(self.name, str) or not self.name.strip():
-            raise ValueError(f"a user needs a non-empty name; got {self.name!r}")
-        if not isinstance(self.description, str) or "\n" in self.description:
-            raise ValueError(f"user {self.name}: description must be one line of text")
+        check_user_name(self.name)
+        why = check_description(self.description)
+        if why:
+            raise ValueError(f"user {self.name}: description: {why}")
         object.__setattr__(self, "axes", tuple(self.axes))
+        if not all(isinstance(a, Axis) for a in self.axes):
+            raise ValueError(f"user {self.name}: axes must be Axis objects")
         seen = [a.measure for a in self.axes]
         if len(set(seen)) != len(seen):
             raise ValueError(f"user {self.name}: an axis appears twice in {seen}")
-        if not (isinstance(self.temperature, (int, float)) and self.temperature > 0):
-            raise ValueError(f"user {self.name}: temperature must be > 0; got {self.temperature!r}")
-        if not (isinstance(self.mistake_rate, (int, float)) and 0.0 <= self.mistake_rate <= 1.0):
-            raise ValueError(f"user {self.name}: mistake_rate must lie in [0, 1]; got {self.mistake_rate!r}")
-        if not (isinstance(self.both_threshold, (int, float)) and self.both_threshold >= 0):
-            raise ValueError(f"user {self.name}: both_threshold must be >= 0; got {self.both_threshold!r}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
-            raise ValueError(f"user {self.name}: seed must be a non-negative integer; got {self.seed!r}")
+        if self.gate is not None and not isinstance(self.gate, Gate):
+            raise ValueError(f"user {self.name}: gate must be a Gate or None")
+        for name in ("temperature", "mistake_rate", "both_threshold"):
+            why = out_of_range(name, getattr(self, name))
+            if why:
+                raise ValueError(f"user {self.name}: {name} {why}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or not 0 <= self.seed <= SEED_MAX:
+            raise ValueError(f"user {self.name}: seed must be an integer in [0, 2**63 - 1]; got {self.seed!r}")
 
     # ------------------------------------------------------------------ judgement of images
     @property
