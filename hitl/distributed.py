@@ -20,11 +20,23 @@ wherever Ray places the workers.  The noise streams are not those of the in-proc
 collector, so a run's numbers depend on ``num_workers`` (one worker is not the in-process run).
 
 Ray is an optional extra (``pip install -e '.[ray]'``); :func:`require_ray` says so clearly.
+
+Trust (:func:`connect`): a Ray cluster runs whatever code a connected client sends it.
+``"local"`` starts a cluster of this machine that only this machine can reach: Ray's loopback
+mode (node address 127.0.0.1, so every Ray server listens on 127.0.0.1 alone) with Ray's token
+authentication, the token a fresh secret in this process's environment (never on disk).  A
+cluster address is checked before any work (:func:`check_address`): it must resolve to a
+loopback or private-network address (never a public one), something must listen there within
+seconds, and it must speak gRPC, as Ray does; the network between the machines must be one
+you trust (README, "Scaling out").
 """
 from __future__ import annotations
 
 import functools
+import ipaddress
 import os
+import secrets
+import socket
 from typing import Sequence
 
 import numpy as np
@@ -61,21 +73,116 @@ def available_cores() -> int:
         return os.cpu_count() or 1
 
 
+CONNECT_SECONDS = 5.0  # how long check_address waits for an answer at a cluster's address
+_HTTP2_PREFACE = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + b"\x00\x00\x00\x04\x00\x00\x00\x00\x00"  # + empty SETTINGS
+_LOCAL_ENV = ("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "RAY_AUTH_MODE", "RAY_AUTH_TOKEN", "RAY_AUTH_TOKEN_PATH")
+_saved_env: dict | None = None  # the environment before a local cluster was started (restored by disconnect)
+
+
+def _host_port(address: str) -> tuple[str, int]:
+    text = address[len("ray://"):] if address.startswith("ray://") else address
+    host, sep, port = text.rpartition(":")
+    host = host.strip("[]")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ConfigError(f"--ray {address!r}: expected 'local', 'auto', HOST:PORT or ray://HOST:PORT")
+    return host, int(port)
+
+
+def check_address(address: str, seconds: float = CONNECT_SECONDS) -> None:
+    """Check a cluster address before any work (see module doc): it resolves, to a loopback or
+    private-network address, something answers there within ``seconds``, and it speaks gRPC
+    (HTTP/2), as Ray's servers do.  Raises :class:`~sim.config.ConfigError` saying which fails."""
+    if address == "local":
+        return
+    if address == "auto":  # the cluster Ray would join: RAY_ADDRESS, or the last `ray start` here
+        require_ray()
+        from ray._private import services
+
+        found = services.canonicalize_bootstrap_address(address)
+        if not found:
+            raise ConfigError("--ray auto: no running Ray cluster found on this machine (start one with "
+                              "`ray start --head`, or pass its HOST:PORT)")
+        address = found
+    host, port = _host_port(address)
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
+    except socket.gaierror as exc:
+        raise ConfigError(f"--ray {address}: cannot resolve {host!r} ({exc.strerror})") from None
+    public = [i[4][0] for i in infos if ipaddress.ip_address(i[4][0].split("%")[0]).is_global]
+    if public:
+        raise ConfigError(f"--ray {address}: {host} is the public address {public[0]}; a Ray cluster runs any code "
+                          "sent to it and must sit on a trusted private network (README, 'Scaling out')")
+    try:
+        with socket.create_connection((host, port), timeout=seconds) as conn:
+            conn.settimeout(seconds)
+            conn.sendall(_HTTP2_PREFACE)
+            reply = conn.recv(9)
+    except OSError as exc:
+        raise ConfigError(f"--ray {address}: no Ray cluster answers there within {seconds:g} s "
+                          f"({exc.strerror or type(exc).__name__})") from None
+    if len(reply) < 4 or reply[3] != 0x04:  # an HTTP/2 server answers with a SETTINGS frame
+        raise ConfigError(f"--ray {address}: something answers there, but not a Ray cluster (no gRPC)")
+
+
+def _start_local_cluster(ray) -> None:
+    """A cluster of this machine, reachable from this machine alone (see module doc)."""
+    global _saved_env
+    from ray._private import ray_constants
+    from ray._private.authentication.authentication_token_setup import _enable_token_auth
+    from ray._raylet import AuthenticationTokenLoader
+
+    _saved_env = {k: os.environ.get(k) for k in _LOCAL_ENV}
+    # Ray's loopback mode (its default on macOS and Windows): the node's address is 127.0.0.1, and
+    # Ray's servers then listen there alone; its processes inherit the setting
+    os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
+    was, ray_constants.ENABLE_RAY_CLUSTER = ray_constants.ENABLE_RAY_CLUSTER, False
+    os.environ.pop("RAY_AUTH_TOKEN_PATH", None)
+    os.environ["RAY_AUTH_TOKEN"] = secrets.token_hex(32)  # 256 bits, in the environment only
+    _enable_token_auth()  # RAY_AUTH_MODE=token, and Ray's config reloaded to see it
+    AuthenticationTokenLoader.instance().reset_cache()
+    try:
+        ray.init(address="local", num_cpus=available_cores(), include_dashboard=False)
+    finally:
+        ray_constants.ENABLE_RAY_CLUSTER = was
+
+
 def connect(address: str) -> bool:
-    """Join the Ray cluster at ``address`` (``"auto"``, ``"host:port"``, ``"ray://host:10001"``) or,
-    for ``"local"``, start a local cluster with one CPU per available core.  A process already
+    """Join the Ray cluster at ``address`` (``"auto"``, ``"host:port"``, ``"ray://host:10001"``,
+    checked first by :func:`check_address`) or, for ``"local"``, start a cluster of this
+    machine alone with one CPU per available core (see module doc).  A process already
     connected to Ray keeps its connection.  Returns whether this call connected (then the
-    caller disconnects with ``ray.shutdown()`` when done)."""
+    caller ends it with :func:`disconnect` when done)."""
     ray = require_ray()
     if ray.is_initialized():
         return False
     if not address:
         raise ConfigError("a Ray address is needed: 'local' or the cluster's address (e.g. 'auto', 'host:6379')")
     if address == "local":
-        ray.init(address="local", num_cpus=available_cores(), include_dashboard=False)
-    else:
+        _start_local_cluster(ray)
+        return True
+    check_address(address)
+    try:
         ray.init(address=address)
+    except (ConnectionError, RuntimeError, ValueError) as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ConfigError(f"--ray {address}: Ray could not join the cluster ({first})") from None
     return True
+
+
+def disconnect() -> None:
+    """End this process's Ray connection (and the local cluster it started), and give back the
+    environment a local cluster changed."""
+    global _saved_env
+    import ray
+
+    ray.shutdown()
+    if _saved_env is not None:
+        for k, v in _saved_env.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+        _saved_env = None
 
 
 class SeededCollector(Collector):
@@ -193,7 +300,5 @@ class RayArmAlgorithm2(Algorithm2):
         self._stop_workers()
         super().close()
         if self._owns_ray:
-            import ray
-
-            ray.shutdown()
+            disconnect()
             self._owns_ray = False

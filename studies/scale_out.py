@@ -18,6 +18,12 @@ reaches the driver through Ray's log forwarding.  The numbers do not depend on w
 ran: a group's training is a function of its runs and seeds alone (``tests/test_scale_out.py``
 holds a study through Ray equal to the local one).
 
+What comes back from a task is not trusted blindly: every returned file name must be a plain
+name inside the group's folder (:func:`inside`; ``/x``, ``../x`` or ``.lock`` are refused), and
+only the answers of the group's own runs are merged, from a log whose hash chain verifies.  The
+cluster itself must be trusted (``hitl.distributed``: ``--ray local`` listens on 127.0.0.1
+alone, with Ray's token authentication; a cluster address must be a private-network one).
+
 Every machine needs the project installed as on the driver (``pip install -e '.[ray]'`` in the
 same Python 3.11 environment).  Start a cluster with ``ray start --head`` on one machine and
 ``ray start --address=HEAD:6379`` on the others, then pass ``--ray HEAD:6379`` (or ``--ray auto``
@@ -28,6 +34,7 @@ from __future__ import annotations
 import json
 import os
 import platform
+import re
 import shutil
 import tempfile
 import time
@@ -35,9 +42,29 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Callable
 
-from hitl.distributed import connect, require_ray
+from hitl.distributed import connect, disconnect, require_ray
 from hitl.log import ComparisonLog
+from sim.errors import UserError
+from sim.files import private_dir, write_atomic
 from studies.ten_users.plan import LOG, RESULT, GroupJob  # RESULT is written last: it marks a finished group
+
+_FILE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,99}")  # a group folder's files: checkpoint.pt, result.json ...
+
+
+class UntrustedResult(UserError, RuntimeError):
+    """A Ray task returned something the driver will not write (a path outside its folder)."""
+
+
+def inside(folder: Path, name) -> Path:
+    """``folder / name`` for a plain file name (no folder, no leading dot, no ``..``), else
+    :class:`UntrustedResult`: a task's returned names never reach outside the group's folder."""
+    if not isinstance(name, str) or _FILE_NAME.fullmatch(name) is None:
+        raise UntrustedResult(f"a Ray task returned the file name {name!r} for {folder}: not a plain file name "
+                              "inside the group's folder; refused")
+    path = folder / name
+    if path.resolve().parent != folder.resolve():
+        raise UntrustedResult(f"a Ray task returned {name!r}, which leads outside {folder}; refused")
+    return path
 
 
 def _shipment(job: GroupJob) -> dict:
@@ -70,15 +97,16 @@ def _run_job(fn: Callable[[GroupJob], str], job: GroupJob, shipment: dict) -> di
         gdir = scratch / "group"
         gdir.mkdir()
         for name, data in shipment["files"].items():
-            (gdir / name).write_bytes(data)
+            inside(gdir, name).write_bytes(data)
         log = scratch / LOG
         if shipment["log"] is not None:
             log.write_bytes(shipment["log"])
         local = replace(job, dir=str(gdir), log=str(log))
         if shipment["panel"] is not None:
             name, data = shipment["panel"]
-            (scratch / name).write_bytes(data)
-            local = replace(local, panel=str(scratch / name))
+            panel = scratch / ("panel.json" if name.lower().endswith(".json") else "panel.toml")  # its format
+            panel.write_bytes(data)
+            local = replace(local, panel=str(panel))
         fn(local)
         packed = scratch / "packed.sqlite"  # one self-contained file (no WAL beside it)
         with ComparisonLog(packed) as out:
@@ -92,24 +120,26 @@ def _run_job(fn: Callable[[GroupJob], str], job: GroupJob, shipment: dict) -> di
         shutil.rmtree(scratch, ignore_errors=True)
 
 
-def _receive(job: GroupJob, payload: dict) -> None:
-    """On the driver: merge the task's answers, then write the group folder (``result.json`` last)."""
-    gdir = Path(job.dir)
-    gdir.mkdir(parents=True, exist_ok=True)
+def _receive(job: GroupJob, payload) -> None:
+    """On the driver: merge the task's answers of the group's runs, then write the group folder
+    (``result.json`` last), every returned name checked (:func:`inside`)."""
+    gdir = private_dir(job.dir)
+    files = payload.get("files") if isinstance(payload, dict) else None
+    if not isinstance(files, dict) or not isinstance(payload.get("log"), bytes) or not all(
+            isinstance(v, bytes) for v in files.values()):
+        raise UntrustedResult(f"the Ray task of {gdir} returned something other than files and a log; refused")
+    targets = {name: inside(gdir, name) for name in files}
+    if RESULT not in files:
+        raise UntrustedResult(f"the Ray task of {gdir} returned no {RESULT}; files: {sorted(files)}")
     with tempfile.TemporaryDirectory() as tmp:
         part = Path(tmp) / "worker.sqlite"
         part.write_bytes(payload["log"])
-        with ComparisonLog(job.log) as log:
-            added = log.merge(part)
-    files = payload["files"]
-    if RESULT not in files:
-        raise RuntimeError(f"the Ray task of {gdir} returned no {RESULT}; files: {sorted(files)}")
+        with ComparisonLog(job.log, settings=json.loads(job.log_settings)) as log:
+            added = log.merge(part, runs=job.runs)  # verified first; only this group's runs
     for name in [n for n in files if n != RESULT] + [RESULT]:
-        tmp = gdir / f".{name}.part"
-        tmp.write_bytes(files[name])
-        os.replace(tmp, gdir / name)
-    where = dict(payload["where"], answers_merged=added)
-    (gdir / "ray_task.json").write_text(json.dumps(where, indent=1))
+        write_atomic(targets[name], files[name], private=name == "checkpoint.pt")
+    where = dict(payload.get("where") or {}, answers_merged=added)
+    write_atomic(gdir / "ray_task.json", json.dumps(where, indent=1, default=str).encode())
 
 
 def run_jobs_on_ray(fn: Callable[[GroupJob], str], jobs: list[GroupJob], address: str) -> list[str]:
@@ -137,5 +167,5 @@ def run_jobs_on_ray(fn: Callable[[GroupJob], str], jobs: list[GroupJob], address
                     ray.cancel(ref, force=True)
         finally:
             if owns:
-                ray.shutdown()
+                disconnect()
     return [str(j.dir) for j in jobs]

@@ -1,17 +1,29 @@
-"""``run_study`` (plan, train, evaluate, report) and the command line of the ten-user study."""
+"""``run_study`` (check, plan, train, evaluate, report) and the command line of the ten-user study.
+
+Everything a study can be refused for is checked before its first iteration (:func:`check_study`):
+every option and config field, the panel and its users, the persons at the terminal, the sample
+counts against the data, the Ray address.  Then the study holds its output folder
+(``OUT/.lock``: a second study there says who holds it), removes temp files a killed run left,
+and claims its comparison log (a log of another study is refused).  On the command line, any of
+these refusals, a refused log or checkpoint and a full disk end with exit status 2 and one line
+(``sim.errors.one_error_path``; ``--debug`` shows the traceback).
+"""
 from __future__ import annotations
 
-import argparse
+import hashlib
 import json
 import time
 from dataclasses import asdict
 from pathlib import Path
 
 from hitl.config import HitlConfig
-from sim.config import ConfigError, add_dataclass_args, load_file, resolve
+from hitl.runs import NOPREF
+from sim.config import ConfigError, add_dataclass_args, check_sections, load_file, resolve
+from sim.errors import Parser, one_error_path
+from sim.files import Lock, remove_stale_temps, write_atomic
 from studies.ten_users.config import StudyConfig, hitl_config
 from studies.ten_users.evaluate import evaluate, load_results
-from studies.ten_users.plan import plan_jobs, plan_runs
+from studies.ten_users.plan import LOCK, LOG, plan_jobs, plan_runs
 from studies.ten_users.report import write_report
 from studies.ten_users.train import run_training
 
@@ -19,49 +31,116 @@ from studies.ten_users.train import run_training
 _NOT_IDENTITY = ("workers", "progress", "ray", "out")
 
 
+def _listed(names: list[str], most: int = 10) -> str:
+    return ", ".join(names[:most]) + (f" and {len(names) - most} more" if len(names) > most else "")
+
+
 def select_users(study: StudyConfig):
     """The panel's users the study trains (``--users``, in that order; all by default)."""
     from oracles import load_panel
 
     users = load_panel(study.panel or None)
-    if not study.users:
+    if any(u.name == NOPREF for u in users):
+        raise ConfigError(f"{study.panel or 'the panel'}: the user name {NOPREF!r} is reserved for the runs "
+                          "without a preference network")
+    wanted = study.user_list()
+    if not wanted:
         return users
-    wanted = [u.strip() for u in study.users.split(",") if u.strip()]
     known = {u.name: u for u in users}
     bad = [w for w in wanted if w not in known]
     if bad:
-        raise ConfigError(f"unknown user(s) {', '.join(bad)}; the panel has: {', '.join(known)}")
+        raise ConfigError(f"unknown user(s) {', '.join(bad)}; the panel has: {_listed(list(known))}")
     return [known[w] for w in wanted]
+
+
+def check_study(study: StudyConfig, cfg: HitlConfig, users) -> None:
+    """What the options alone cannot say, checked before any work: the persons at the terminal
+    are users of the study, the data has enough images for ``samples``, the query-efficiency
+    experiment has enough writing, the Ray address answers."""
+    names = [u.name for u in users]
+    strangers = [h for h in study.human_list() if h not in names]
+    if strangers:
+        raise ConfigError(f"--human {', '.join(strangers)}: not a user of this study; its users: {_listed(names)}")
+    from sim.datasets import load_digits
+
+    labels = load_digits().labels
+    for d in study.numeral_list():
+        have = int((labels == d).sum())
+        if study.samples > have:
+            raise ConfigError(f"--samples {study.samples}: the data has {have} images of numeral {d}, and FID "
+                              f"compares equal counts: samples must be <= {have}")
+    if study.efficiency_users and study.efficiency_numerals and study.samples // 2 < cfg.N:
+        raise ConfigError(f"--samples {study.samples}: the query-efficiency experiment shows N={cfg.N} images drawn "
+                          f"from half the samples: samples must be >= {2 * cfg.N} (or --efficiency_users 0)")
+    if study.ray:
+        from hitl.distributed import check_address, require_ray
+
+        require_ray()
+        check_address(study.ray)
+
+
+def study_identity(study: StudyConfig, cfg: HitlConfig) -> dict:
+    """What the study's numbers depend on (``study.json``)."""
+    return {"study": {k: v for k, v in asdict(study).items() if k not in _NOT_IDENTITY}, "hitl": asdict(cfg)}
+
+
+def log_settings(identity: dict, study: StudyConfig) -> dict:
+    """The settings bound to every answer of the study (``hitl.log``): its identity and the
+    panel's content (an edited panel file answers differently under the same name)."""
+    from oracles.panel import DEFAULT_PANEL
+
+    panel = Path(study.panel) if study.panel else DEFAULT_PANEL
+    return {**identity, "panel_sha256": hashlib.sha256(panel.read_bytes()).hexdigest()}
+
+
+def _same_study(ident_path: Path, identity: dict) -> None:
+    if not ident_path.exists():
+        return
+    try:
+        held = json.loads(ident_path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        raise ConfigError(f"{ident_path} is not a study's settings (not JSON); choose another --out") from None
+    if held != identity:
+        raise ConfigError(f"{ident_path.parent} holds a study with other settings; choose another --out or the same "
+                          "settings")
 
 
 def run_study(study: StudyConfig, base: HitlConfig | None = None) -> dict:
     import torch
 
+    from hitl.log import ComparisonLog
+
     torch.set_num_threads(1)  # small tensors: one thread per process is fastest on few cores
-    out = Path(study.out)
-    out.mkdir(parents=True, exist_ok=True)
     cfg = hitl_config(study, base or HitlConfig())
     users = select_users(study)
-    identity = {"study": {k: v for k, v in asdict(study).items() if k not in _NOT_IDENTITY}, "hitl": asdict(cfg)}
-    ident_path = out / "study.json"
-    if ident_path.exists() and json.load(open(ident_path)) != identity:
-        raise ConfigError(f"{out} holds a study with other settings; choose another --out or the same settings")
-    json.dump(identity, open(ident_path, "w"), indent=1)
-    runs = plan_runs(study, [u.name for u in users])
-    t0 = time.time()
-    dirs = run_training(study, plan_jobs(study, cfg, runs, out))
-    t_train = time.time() - t0
-    images, meta = load_results(dirs)
-    findings = write_report(study, cfg, evaluate(study, cfg, users, images, meta), images, meta, out)
-    findings["wall_seconds"] = {"training": t_train, "total": time.time() - t0}
-    json.dump(findings, open(out / "findings.json", "w"), indent=1, default=float)
+    check_study(study, cfg, users)
+    out = Path(study.out)
+    with Lock(out / LOCK, "the study", subject=f"the study folder {out}"):
+        remove_stale_temps(out)  # a killed run's half-written files
+        identity = study_identity(study, cfg)
+        ident_path = out / "study.json"
+        _same_study(ident_path, identity)
+        settings = log_settings(identity, study)
+        with ComparisonLog(out / LOG, settings=settings) as log:
+            log.claim_for_study()  # a log of another study is refused before anything is written
+        write_atomic(ident_path, json.dumps(identity, indent=1).encode())
+        runs = plan_runs(study, [u.name for u in users])
+        t0 = time.time()
+        dirs = run_training(study, plan_jobs(study, cfg, runs, out, json.dumps(settings)))
+        t_train = time.time() - t0
+        images, meta = load_results(dirs)
+        findings = write_report(study, cfg, evaluate(study, cfg, users, images, meta), images, meta, out)
+        findings["wall_seconds"] = {"training": t_train, "total": time.time() - t0}
+        write_atomic(out / "findings.json", json.dumps(findings, indent=1, default=float).encode())
     return findings
 
 
-def parse_configs(args: argparse.Namespace) -> tuple[StudyConfig, HitlConfig]:
+def parse_configs(args) -> tuple[StudyConfig, HitlConfig]:
     """The study's and the learner's settings: defaults < ``--config`` file < options.  The
     writer has one owner, ``--writer`` (``[study] writer``): a ``--hitl-writer`` (``[hitl]
-    writer``) that says otherwise is an error, not silently overwritten."""
+    writer``) that says otherwise is an error, not silently overwritten.  A file holds only
+    ``[study]`` and ``[hitl]`` tables."""
+    check_sections(args.config, ("study", "hitl"))
     study = resolve(StudyConfig, args, section="study")
     base = resolve(HitlConfig, args, section="hitl", prefix="hitl-")
     file_hitl = load_file(args.config).get("hitl", {}) if args.config else {}
@@ -75,18 +154,16 @@ def parse_configs(args: argparse.Namespace) -> tuple[StudyConfig, HitlConfig]:
 def main(argv=None):
     from studies import ten_users
 
-    ap = argparse.ArgumentParser(prog="python -m studies.ten_users", description=ten_users.__doc__.split("\n\n")[0])
+    ap = Parser(prog="python -m studies.ten_users", description=ten_users.__doc__.split("\n\n")[0])
     ap.add_argument("--config", help="TOML/JSON file with [study] and [hitl] tables")
     add_dataclass_args(ap, StudyConfig)
     group = ap.add_argument_group("Algorithm 2 hyperparameters (HitlConfig)")
     add_dataclass_args(group, HitlConfig, prefix="hitl-")
     args = ap.parse_args(argv)
-    try:
+    with one_error_path(ap.prog, args.debug):
         study, base = parse_configs(args)
         t0 = time.time()
         f = run_study(study, base)
-    except ConfigError as exc:
-        ap.error(str(exc))
     print(f"report: {Path(study.out) / 'report.md'}  ({time.time() - t0:.0f} s)")
     print(f"without-preference smallest FID: {f['nopref_smallest_fid_numerals']}/{f['numerals']}; "
           f"inter/intra-user FID {f['inter_user_fid']:.2f}/{f['intra_user_fid']:.2f}; "

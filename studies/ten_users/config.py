@@ -4,6 +4,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 from hitl.config import HitlConfig
+from hitl.feedback import check_user_name
 from sim.config import ConfigError
 from sim.writers import WRITERS
 
@@ -68,8 +69,15 @@ class StudyConfig:
                               f"a person ({self.human}) has none to read")
         if self.samples < 16:
             raise ConfigError(f"samples must be >= 16; got {self.samples}")
+        if self.permutations < 1:
+            raise ConfigError(f"permutations must be >= 1; got {self.permutations}")
+        if self.efficiency_users < 0 or self.efficiency_numerals < 0 or self.efficiency_rounds < 1:
+            raise ConfigError("efficiency_users and efficiency_numerals must be >= 0 and efficiency_rounds >= 1; got "
+                              f"{self.efficiency_users}, {self.efficiency_numerals}, {self.efficiency_rounds}")
         self.numeral_list()
         self.seed_list()
+        self.user_list()
+        self.human_list()
 
     def numeral_list(self) -> list[int]:
         nums = _int_list(self.numerals, "numerals")
@@ -80,8 +88,25 @@ class StudyConfig:
     def seed_list(self) -> list[int]:
         return _int_list(self.seeds, "seeds")
 
+    def user_list(self) -> list[str]:
+        """``--users`` as names (empty: all of the panel's)."""
+        return _names(self.users, "users")
+
     def human_list(self) -> list[str]:
-        return [h for h in self.human.split(",") if h]
+        """``--human``: the users a person answers for at this terminal."""
+        return _names(self.human, "human")
+
+
+def _names(value: str, what: str) -> list[str]:
+    names = [n.strip() for n in value.split(",") if n.strip()]
+    for n in names:
+        try:
+            check_user_name(n)
+        except ValueError as exc:
+            raise ConfigError(f"{what}: {exc}") from None
+    if len(set(names)) != len(names):
+        raise ConfigError(f"{what}: a name appears twice in {value!r}")
+    return names
 
 
 def hitl_config(study: StudyConfig, base: HitlConfig) -> HitlConfig:

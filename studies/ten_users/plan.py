@@ -11,6 +11,7 @@ from studies.ten_users.config import StudyConfig
 
 LOG = "comparisons.sqlite"  # every answer of the study, in its output folder
 RESULT = "result.json"  # a group folder's results, written last: a group with it is finished
+LOCK = ".lock"  # held by the study running in the output folder (sim.files.Lock)
 
 
 def plan_runs(study: StudyConfig, users: list[str]) -> list[RunSpec]:
@@ -48,15 +49,17 @@ class GroupJob:
     ray: str = ""  # the Ray address, with arm_workers
     reward: str = "learned"
     h_model: str = "cnn"
+    log_settings: str = "{}"  # the study's settings as JSON: bound to every answer in the log (hitl.log)
 
     @property
     def runs(self) -> list[str]:
         return [s.run for s in self.specs]
 
 
-def plan_jobs(study: StudyConfig, cfg: HitlConfig, runs: list[RunSpec], out: Path) -> list[GroupJob]:
+def plan_jobs(study: StudyConfig, cfg: HitlConfig, runs: list[RunSpec], out: Path,
+              log_settings: str = "{}") -> list[GroupJob]:
     return [GroupJob(dir=str(out / "work" / f"group{k}"), specs=tuple(g), hitl=cfg, log=str(out / LOG),
                      panel=study.panel, samples=study.samples, seed=study.seed, progress=study.progress,
                      position=k % study.workers, human=tuple(study.human_list()), arm_workers=study.arm_workers,
-                     ray=study.ray, reward=study.reward, h_model=study.h_model)
+                     ray=study.ray, reward=study.reward, h_model=study.h_model, log_settings=log_settings)
             for k, g in enumerate(split_groups(runs, study.groups))]

@@ -2,8 +2,12 @@
 fanned out over worker processes, Ray tasks, or this process (:func:`run_training`)."""
 from __future__ import annotations
 
+import io
 import json
 import os
+import signal
+import sys
+import threading
 import time
 from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
@@ -14,6 +18,7 @@ import numpy as np
 from hitl.preference import PreferenceModelFactory
 from hitl.runs import RunSpec
 from sim.config import ConfigError
+from sim.files import private_dir, write_atomic
 from studies.ten_users.config import H_MODELS, StudyConfig
 from studies.ten_users.plan import RESULT, GroupJob
 
@@ -86,48 +91,72 @@ def train_group(job: GroupJob) -> str:
     if done.exists():
         return str(gdir)
     t0 = time.time()
+    private_dir(gdir)
     specs, cfg = list(job.specs), job.hitl
     panel = {u.name: u for u in load_panel(job.panel or None)}
     sources = dict(panel)
     for name in job.human:  # a person at this terminal instead of the oracle
         sources[name] = TerminalSource(name)
-    log = ComparisonLog(job.log)
-    users = {u: sources[u] for u in {s.user for s in specs if s.preference}}
-    bar = job.position if job.progress else False
-    reward_model = true_utility_reward(specs, panel) if job.reward == "oracle" else None
-    h_factory = preference_model(job.h_model, cfg.ensemble)
-    if job.arm_workers:  # arm workers anywhere in the Ray cluster feed this learner
-        from hitl.distributed import RayArmAlgorithm2
-
-        algo = RayArmAlgorithm2(specs, users, cfg, log=log, out_dir=gdir, progress=bar, address=job.ray,
-                                num_workers=job.arm_workers, reward_model=reward_model, preference_model=h_factory)
-    else:
-        algo = Algorithm2(specs, users, cfg, log=log, out_dir=gdir, progress=bar, reward_model=reward_model,
-                          preference_model=h_factory)
+    log = ComparisonLog(job.log, settings=json.loads(job.log_settings))
     try:
-        algo.train()
-    except SessionQuit as quit_:  # a person stopped: every answer is in the study's log
-        raise quit_.kept_in(job.log) from None
-    images, _ = algo.sample(job.samples, seed=job.seed)
-    held, _ = algo.sample(HELD_OUT, seed=job.seed, stream="held out")
-    h_acc = held_out_accuracy(algo, specs, panel, held) if algo.pref is not None else {}
-    np.savez_compressed(gdir / "result.npz", images=np.round(images.numpy()[:, :, 0] * 255).astype(np.uint8))
-    curves = {
-        "d_real": [h["d_real"] for h in algo.history], "d_fake": [h["d_fake"] for h in algo.history],
-        "h_accuracy": [(h["iteration"], h["h_accuracy"]) for h in algo.history if "h_accuracy" in h],
-    }
-    json.dump({"runs": job.runs, "h_accuracy": h_acc, "curves": curves,
-               "answers": {s.run: log.count(s.run) for s in specs if s.preference},
-               "seconds": time.time() - t0}, open(gdir / ".result.tmp", "w"))
-    os.replace(gdir / ".result.tmp", done)
-    algo.close()
-    log.close()
+        log.check_runs(job.runs)  # no answer of these runs was given under other settings
+        users = {u: sources[u] for u in {s.user for s in specs if s.preference}}
+        bar = job.position if job.progress else False
+        reward_model = true_utility_reward(specs, panel) if job.reward == "oracle" else None
+        h_factory = preference_model(job.h_model, cfg.ensemble)
+        if job.arm_workers:  # arm workers anywhere in the Ray cluster feed this learner
+            from hitl.distributed import RayArmAlgorithm2
+
+            algo = RayArmAlgorithm2(specs, users, cfg, log=log, out_dir=gdir, progress=bar, address=job.ray,
+                                    num_workers=job.arm_workers, reward_model=reward_model,
+                                    preference_model=h_factory)
+        else:
+            algo = Algorithm2(specs, users, cfg, log=log, out_dir=gdir, progress=bar, reward_model=reward_model,
+                              preference_model=h_factory)
+        try:
+            algo.train()
+        except SessionQuit as quit_:  # a person stopped: every answer is in the study's log
+            raise quit_.kept_in(job.log) from None
+        images, _ = algo.sample(job.samples, seed=job.seed)
+        held, _ = algo.sample(HELD_OUT, seed=job.seed, stream="held out")
+        h_acc = held_out_accuracy(algo, specs, panel, held) if algo.pref is not None else {}
+        buffer = io.BytesIO()
+        np.savez_compressed(buffer, images=np.round(images.numpy()[:, :, 0] * 255).astype(np.uint8))
+        write_atomic(gdir / "result.npz", buffer.getvalue())
+        curves = {
+            "d_real": [h["d_real"] for h in algo.history], "d_fake": [h["d_fake"] for h in algo.history],
+            "h_accuracy": [(h["iteration"], h["h_accuracy"]) for h in algo.history if "h_accuracy" in h],
+        }
+        result = {"runs": job.runs, "h_accuracy": h_acc, "curves": curves,
+                  "answers": {s.run: log.count(s.run) for s in specs if s.preference}, "seconds": time.time() - t0}
+        write_atomic(done, json.dumps(result).encode())  # last: a group with its result.json is finished
+        algo.close()
+    finally:
+        log.close()
     return str(gdir)
+
+
+def die_with_parent(parent: int) -> None:
+    """A worker process's initializer: the worker dies when the study's process dies, however it
+    dies (SIGKILL included), so no orphan trains on or writes the log.  On Linux the kernel
+    kills it (``prctl(PR_SET_PDEATHSIG, SIGKILL)``); elsewhere a thread watches the parent."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL, 0, 0, 0)  # 1: PR_SET_PDEATHSIG
+    else:  # pragma: no cover - not Linux
+        def watch():
+            while os.getppid() == parent:
+                time.sleep(1.0)
+            os._exit(1)
+        threading.Thread(target=watch, daemon=True).start()
+    if os.getppid() != parent:  # the parent died before the line above took effect
+        os._exit(1)
 
 
 def run_training(study: StudyConfig, jobs: list[GroupJob]) -> list[Path]:
     """Train every group: in this process (a person at the terminal, Ray arm workers, one
-    worker), as Ray tasks (``--ray``), or in ``workers`` spawned processes."""
+    worker), as Ray tasks (``--ray``), or in ``workers`` spawned processes that die with this one."""
     if study.arm_workers or study.human_list() or (not study.ray and (len(jobs) == 1 or study.workers == 1)):
         # the learners run here, one group after another (a person answers at this terminal;
         # or the arms run on Ray)
@@ -136,5 +165,6 @@ def run_training(study: StudyConfig, jobs: list[GroupJob]) -> list[Path]:
         from studies.scale_out import run_jobs_on_ray
 
         return [Path(p) for p in run_jobs_on_ray(train_group, jobs, study.ray)]
-    with ProcessPoolExecutor(min(len(jobs), study.workers), mp_context=get_context("spawn")) as pool:
+    with ProcessPoolExecutor(min(len(jobs), study.workers), mp_context=get_context("spawn"),
+                             initializer=die_with_parent, initargs=(os.getpid(),)) as pool:
         return [Path(p) for p in pool.map(train_group, jobs)]
