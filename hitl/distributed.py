@@ -98,7 +98,10 @@ def check_address(address: str, seconds: float = CONNECT_SECONDS) -> None:
         require_ray()
         from ray._private import services
 
-        found = services.canonicalize_bootstrap_address(address)
+        try:
+            found = services.canonicalize_bootstrap_address(address)
+        except (ConnectionError, ValueError):  # Ray says there is none
+            found = None
         if not found:
             raise ConfigError("--ray auto: no running Ray cluster found on this machine (start one with "
                               "`ray start --head`, or pass its HOST:PORT)")
@@ -163,7 +166,7 @@ def connect(address: str) -> bool:
     check_address(address)
     try:
         ray.init(address=address)
-    except (ConnectionError, RuntimeError, ValueError) as exc:
+    except Exception as exc:  # Ray's refusals come in many types (ConnectionError, AuthenticationError, ...)
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise ConfigError(f"--ray {address}: Ray could not join the cluster ({first})") from None
     return True
