@@ -513,7 +513,7 @@ def migrate_v1(path: str | Path) -> tuple[int, Path]:
     the images its PNGs hold and is chained in the order it was written; the settings it was
     given under were not recorded (``UNRECORDED``: a session reuses such an answer when its
     images match, which was version 1's rule).  The original is first copied, owner-only, to
-    ``LOG.v1``.  Returns (answers migrated, the copy's path)."""
+    ``LOG.v1``; the log becomes owner-only too.  Returns (answers migrated, the copy's path)."""
     path = Path(path)
     if not path.is_file():
         raise LogError(f"no comparison log at {path}")
@@ -560,6 +560,8 @@ def migrate_v1(path: str | Path) -> tuple[int, Path]:
             if db.in_transaction:
                 db.execute("ROLLBACK")
             raise
+        db.execute("VACUUM")  # give back the pages of the version-1 table
+    os.chmod(path, 0o600)  # version 1 left logs readable by everyone; they hold participants' names
     return n, backup
 
 
@@ -682,8 +684,8 @@ def main(argv=None) -> int:
             n, backup = migrate_v1(args.log)
             print(f"{args.log}: migrated {n} answers to schema version {SCHEMA_VERSION}: each is now bound to its "
                   "images (their digest) and chained. Version 1 did not record the settings they were given under: "
-                  "a session reuses them when their images match, as version 1 did. The original is kept at "
-                  f"{backup}.", file=sys.stderr)
+                  "a session reuses them when their images match, as version 1 did. The log is now readable by "
+                  f"its owner alone; the original is kept at {backup}.", file=sys.stderr)
     return 0
 
 

@@ -3,10 +3,12 @@ leaves no orphan process and no temp file, and finishes with the findings of an 
 run; a full disk ends the study with one line, no temp file, and the same command resumes.
 
 A reduced study (1 user, 1 numeral, 2 seeds, T=16: 40 answers) runs as ``python -m
-studies.ten_users`` with two worker processes.  Half the kills land at a random time, half the
-moment the log holds a random number of answers (mid-session).  The default run makes
-``FAULT_TRIALS`` kills; ``python -m pytest tests/test_faults.py -m thorough`` makes
-``THOROUGH_TRIALS`` (several minutes).  Every process a run starts carries a tag in its
+studies.ten_users`` with two worker processes.  It is killed ``FAULT_KILLS`` times, every
+restart resuming in the same folder: the first and every other kill the moment the log holds a
+random, growing number of answers (mid-session), the others at a random time (start-up,
+training, evaluation, the report), then it runs to the end.  The default run kills one study
+so; ``python -m pytest tests/test_faults.py -m thorough`` kills ``THOROUGH_CHAINS`` studies
+``THOROUGH_KILLS`` times each, each in a fresh folder (about ten minutes).  Every process a run starts carries a tag in its
 environment, so the test finds them all, re-parented or not."""
 import json
 import os
@@ -22,12 +24,14 @@ import numpy as np
 import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-FAULT_TRIALS, THOROUGH_TRIALS = 4, 30
+FAULT_KILLS = 3  # kills of one study in the default run
+THOROUGH_CHAINS, THOROUGH_KILLS = 8, 4  # -m thorough: studies killed, and kills of each
 TINY = ["--users", "Ada", "--numerals", "1", "--seeds", "0,1", "--samples", "32", "--groups", "2", "--workers", "2",
         "--efficiency_users", "0", "--permutations", "20", "--progress", "false", "--hitl-T", "16", "--hitl-H", "4",
         "--hitl-S", "2", "--hitl-K", "4", "--hitl-N", "16", "--hitl-d_batch", "8", "--hitl-h_steps", "2",
         "--hitl-checkpoint_every", "7"]
 ANSWERS = 2 * 4 * 5  # two preference runs, K = 4, rounds at i = 6, 8, 10, 12, 14
+ROUND = 2 * 4  # the answers of a round, committed together (both preference runs train in one group)
 TAG = "WRITING_LAB_FAULT_TAG"
 WAIT = 600  # seconds a run may take on a loaded machine (a limit for hangs, not a measurement)
 
@@ -107,27 +111,27 @@ def reference(tmp_path_factory):
     return outcome, time.monotonic() - t0
 
 
-def _killed_again_and_again(reference, tmp_path, trials: int, seed: int):
-    expected, seconds = reference
-    rng = np.random.default_rng(seed)
-    out = tmp_path / "killed"
-    kills = []
-    for t in range(trials):
+def _kill_chain(expected, seconds, out, kills: int, rng) -> list:
+    """Start a study in the fresh folder ``out`` and SIGKILL it ``kills`` times, at answer counts
+    that move through the session and at random times in between; then let it finish."""
+    done = []
+    for t in range(kills):
         tag = uuid.uuid4().hex
         proc, err = _start(out, tag)
-        if t % 2 == 0:  # a random time: start-up, training, answering, evaluating, writing the report
+        have = len(_answers(out))
+        if t % 2 == 0 and have < ANSWERS - ROUND:  # the moment more answers are committed: mid-session
+            target = int(rng.integers(have + 1, ANSWERS - ROUND + 1))
+            while proc.poll() is None and len(_answers(out)) < target:
+                time.sleep(0.02)
+        else:  # a random time: start-up, training, answering, evaluating, writing the report
             try:
                 proc.wait(rng.uniform(0.5, seconds))
             except subprocess.TimeoutExpired:
                 pass
-        else:  # the moment a random number of answers is committed: mid-session
-            target = int(rng.integers(1, ANSWERS))
-            while proc.poll() is None and len(_answers(out)) < target:
-                time.sleep(0.02)
         before = _answers(out)  # committed before the kill
         proc.send_signal(signal.SIGKILL)
-        code = proc.wait()
-        kills.append((t, code, len(before)))
+        proc.wait()
+        done.append(len(before))
         after = _answers(out)
         lost = sorted(k for k in before if after.get(k) != before[k])
         assert not lost, f"kill {t} lost or changed committed answers: {lost}"
@@ -139,23 +143,29 @@ def _killed_again_and_again(reference, tmp_path, trials: int, seed: int):
     assert not _temp_files(out), _temp_files(out)
     got = _outcome(out)
     for part in ("answers", "findings", "tables", "writing"):
-        assert got[part] == expected[part], (part, kills)
+        assert got[part] == expected[part], (part, done)
     from hitl.log import ComparisonLog
 
     with ComparisonLog(out / "comparisons.sqlite", create=False) as log:
         assert log.verify().rows == ANSWERS
-    return kills
+    return done
+
+
+def _killed_again_and_again(reference, tmp_path, chains: int, kills: int, seed: int) -> list:
+    expected, seconds = reference
+    rng = np.random.default_rng(seed)
+    return [n for c in range(chains) for n in _kill_chain(expected, seconds, tmp_path / f"killed{c}", kills, rng)]
 
 
 def test_sigkill_at_random_points_loses_nothing_and_changes_no_finding(reference, tmp_path):
-    kills = _killed_again_and_again(reference, tmp_path, FAULT_TRIALS, seed=18)
-    assert any(n > 0 for _, _, n in kills)  # some kills fell while answers were being given
+    counts = _killed_again_and_again(reference, tmp_path, 1, FAULT_KILLS, seed=18)
+    assert any(0 < n < ANSWERS for n in counts), counts  # a kill fell while answers were being given
 
 
 @pytest.mark.thorough
 def test_sigkill_thoroughly(reference, tmp_path):
-    kills = _killed_again_and_again(reference, tmp_path, THOROUGH_TRIALS, seed=1818)
-    assert sum(0 < n < ANSWERS for _, _, n in kills) >= THOROUGH_TRIALS // 4
+    counts = _killed_again_and_again(reference, tmp_path, THOROUGH_CHAINS, THOROUGH_KILLS, seed=1818)
+    assert sum(0 < n < ANSWERS for n in counts) >= THOROUGH_CHAINS, counts
 
 
 def _small_disk():

@@ -261,7 +261,7 @@ def test_a_version_1_log_is_refused_with_the_command_that_migrates_it(tmp_path, 
     assert main(["migrate", str(path)]) == 0
     assert "migrated 3 answers" in capsys.readouterr().err
     backup = tmp_path / "old.sqlite.v1"
-    assert stat.S_IMODE(backup.stat().st_mode) == 0o600
+    assert stat.S_IMODE(backup.stat().st_mode) == 0o600 and stat.S_IMODE(path.stat().st_mode) == 0o600
     with pytest.raises(LogError, match="schema version 1"):
         ComparisonLog(backup)  # the original, as it was
     with ComparisonLog(path, settings=SETTINGS) as log:
