@@ -6,10 +6,10 @@ A reduced study (1 user, 1 numeral, 2 seeds, T=16: 40 answers) runs as ``python 
 studies.ten_users`` with two worker processes.  It is killed ``FAULT_KILLS`` times, every
 restart resuming in the same folder: the first and every other kill the moment the log holds a
 random, growing number of answers (mid-session), the others at a random time (start-up,
-training, evaluation, the report), then it runs to the end.  The default run kills one study
-so; ``python -m pytest tests/test_faults.py -m thorough`` kills ``THOROUGH_CHAINS`` studies
-``THOROUGH_KILLS`` times each, each in a fresh folder (about ten minutes).  Every process a run starts carries a tag in its
-environment, so the test finds them all, re-parented or not."""
+training, evaluation, the report); then it runs to the end.  ``python -m pytest
+tests/test_faults.py -m thorough`` kills ``THOROUGH_CHAINS`` studies ``THOROUGH_KILLS`` times
+each, each in a fresh folder (about ten minutes).  Every process a run starts carries a tag in
+its environment, so the test finds them all, re-parented or not."""
 import json
 import os
 import resource
