@@ -8,7 +8,7 @@ restart resuming in the same folder: the first and every other kill the moment t
 random, growing number of answers (mid-session), the others at a random time (start-up,
 training, evaluation, the report); then it runs to the end.  ``python -m pytest
 tests/test_faults.py -m thorough`` kills ``THOROUGH_CHAINS`` studies ``THOROUGH_KILLS`` times
-each, each in a fresh folder (about ten minutes).  Every process a run starts carries a tag in
+each, each in a fresh folder (15 minutes on two loaded cores).  Every process a run starts carries a tag in
 its environment, so the test finds them all, re-parented or not."""
 import json
 import os
