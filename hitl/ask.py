@@ -63,7 +63,8 @@ def session_locks(spec: RunSpec, log_path: Path, out: Path, replay: bool) -> lis
     locks = [Lock(out / ".lock", what, subject=f"the session folder {out}")]
     if not replay:
         name = f".{log_path.name}.{spec.user}-{spec.numeral}-s{spec.seed}.lock"
-        locks.append(Lock(log_path.with_name(name), what, subject=f"{spec.user}'s numeral {spec.numeral} in {log_path}"))
+        subject = f"{spec.user}'s numeral {spec.numeral} in {log_path}"
+        locks.append(Lock(log_path.with_name(name), what, subject=subject))
     return locks
 
 
@@ -173,7 +174,8 @@ def _replay(Algorithm2, log: ComparisonLog, spec: RunSpec, cfg: HitlConfig, out:
     algo = Algorithm2([spec], {spec.user: replay}, cfg)  # no out_dir: no checkpoint is loaded, nothing skipped
     algo.train()
     algo.save_checkpoint(out / "checkpoint.pt")
-    print(f"retrained from the log: checkpoint {out / 'checkpoint.pt'}, samples {_samples_png(algo, out / 'samples.png')}")
+    samples = _samples_png(algo, out / "samples.png")
+    print(f"retrained from the log: checkpoint {out / 'checkpoint.pt'}, samples {samples}")
     algo.close()
     return 0
 

@@ -672,7 +672,8 @@ class ReplaySource:
 def main(argv=None) -> int:
     ap = Parser(prog="python -m hitl.log", description="Check or upgrade a comparison log.")
     sub = ap.add_subparsers(dest="command", required=True)
-    sub.add_parser("verify", help="walk the hash chain; name the first edited, deleted or moved answer").add_argument("log")
+    sub.add_parser("verify", help="walk the hash chain; name the first edited, deleted or moved answer"
+                   ).add_argument("log")
     sub.add_parser("migrate", help="upgrade a schema-version-1 log (kept beside it as LOG.v1)").add_argument("log")
     args = ap.parse_args(argv)
     with one_error_path(ap.prog, args.debug):

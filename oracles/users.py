@@ -229,7 +229,8 @@ class OracleUser:
             why = out_of_range(name, getattr(self, name))
             if why:
                 raise ValueError(f"user {self.name}: {name} {why}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or not 0 <= self.seed <= SEED_MAX:
+        seed_ok = not isinstance(self.seed, bool) and isinstance(self.seed, (int, np.integer))
+        if not (seed_ok and 0 <= self.seed <= SEED_MAX):
             raise ValueError(f"user {self.name}: seed must be an integer in [0, 2**63 - 1]; got {self.seed!r}")
 
     # ------------------------------------------------------------------ judgement of images

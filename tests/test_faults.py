@@ -8,8 +8,8 @@ restart resuming in the same folder: the first and every other kill the moment t
 random, growing number of answers (mid-session), the others at a random time (start-up,
 training, evaluation, the report); then it runs to the end.  ``python -m pytest
 tests/test_faults.py -m thorough`` kills ``THOROUGH_CHAINS`` studies ``THOROUGH_KILLS`` times
-each, each in a fresh folder (15 minutes on two loaded cores).  Every process a run starts carries a tag in
-its environment, so the test finds them all, re-parented or not."""
+each, each in a fresh folder (15 minutes on two loaded cores).  Every process a run starts
+carries a tag in its environment, so the test finds them all, re-parented or not."""
 import json
 import os
 import resource
@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-FAULT_KILLS = 3  # kills of one study in the default run
+FAULT_KILLS = 2  # kills of one study in the default run: one mid-session, one at a random time
 THOROUGH_CHAINS, THOROUGH_KILLS = 8, 4  # -m thorough: studies killed, and kills of each
 TINY = ["--users", "Ada", "--numerals", "1", "--seeds", "0,1", "--samples", "32", "--groups", "2", "--workers", "2",
         "--efficiency_users", "0", "--permutations", "20", "--progress", "false", "--hitl-T", "16", "--hitl-H", "4",

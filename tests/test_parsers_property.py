@@ -55,8 +55,8 @@ axes = st.dictionaries(st.sampled_from(list(style.NAMES)), st.fixed_dictionaries
                                             "units": st.sampled_from(["z", "raw"])}), min_size=1, max_size=4)
 users = st.lists(st.fixed_dictionaries(
     {"name": st.from_regex(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,31}", fullmatch=True),
-     "description": st.text(st.characters(codec="utf-8", categories=("L", "N", "P"), include_characters=" "), min_size=1,
-                            max_size=60).filter(str.strip),
+     "description": st.text(st.characters(codec="utf-8", categories=("L", "N", "P"), include_characters=" "),
+                            min_size=1, max_size=60).filter(str.strip),
      "axes": axes},
     optional={"temperature": number("temperature"), "mistake_rate": number("mistake_rate"),
               "both_threshold": number("both_threshold"), "seed": st.integers(0, 2**63 - 1), "gate": gates()}),
