@@ -58,11 +58,15 @@ class HitlConfig:
     h_steps: int = 20  # Adam steps on H per selection round (paper: 1)
     h_batch: int = 32  # minibatch of answered pairs per H step
     h_replay: bool = True  # train H on every answer so far (paper: only the K new ones)
+    h_weight_decay: float = 0.0  # H's decoupled weight decay (AdamW; ours, 0: off)
+    h_shift: int = 0  # H's training images shifted by up to this many pixels (augmentation; ours, 0: off)
     diversity: float = 0.5  # beta: weight of the kNN entropy reward added to eq. 12 (paper: 0)
     diversity_k: int = 3  # its k-th nearest neighbour within the run's batch
     diversity_fade: bool = True  # preference runs: beta (1 - alpha), the entropy reward gives way to H's
     selection: str = "active"  # "random" (Algorithm 1, line 5) or "active" (ensemble disagreement)
     ensemble: int = 3  # preference networks per run (>= 2 for active selection); r^HP is their mean
+    pessimism: float = 0.0  # r^HP = ensemble mean - pessimism * ensemble std (ours, 0: the mean)
+    alpha_max: float = 1.0  # eq. 12's alpha never above this: D keeps 1 - alpha_max of the reward (ours)
     writer: str = "fast"  # "fast" or "arm"
     checkpoint_every: int = 50
     seed: int = 0
@@ -99,6 +103,16 @@ class HitlConfig:
             lo, hi = getattr(self, f"{kind}_label_lo"), getattr(self, f"{kind}_label_hi")
             if not lo <= hi:
                 raise ConfigError(f"{kind}_label_lo must be <= {kind}_label_hi; got {lo} > {hi}")
+        if not 0 <= self.h_weight_decay < float("inf"):
+            raise ConfigError(f"h_weight_decay must be >= 0 and finite; got {self.h_weight_decay}")
+        if not 0 <= self.h_shift <= 4:
+            raise ConfigError(f"h_shift must be 0..4 pixels; got {self.h_shift}")
+        if not 0 <= self.pessimism < float("inf"):
+            raise ConfigError(f"pessimism must be >= 0 and finite; got {self.pessimism}")
+        if self.pessimism > 0 and self.ensemble < 2:
+            raise ConfigError("pessimism needs an ensemble of at least 2 preference networks (their spread)")
+        if not 0 < self.alpha_max <= 1:
+            raise ConfigError(f"alpha_max must lie in (0, 1]; got {self.alpha_max}")
         if self.selection == "active" and self.ensemble < 2:
             raise ConfigError("active selection needs an ensemble of at least 2 preference networks")
 

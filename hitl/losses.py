@@ -58,6 +58,14 @@ def standardize_rewards(r: torch.Tensor) -> torch.Tensor:
     return (r - r.mean(1, keepdim=True)) / (r.std(1, keepdim=True) + 1e-6)
 
 
+def pessimistic_reward(member_scores: torch.Tensor, k: float) -> torch.Tensor:
+    """Ours: r^HP as the ensemble's mean minus ``k`` standard deviations (``[P, E, n] -> [P, n]``),
+    a lower confidence bound on the user's utility: where H's members disagree (far from the
+    answered pairs, where G would exploit H's errors) the reward is lower.  ``k = 0``: the mean."""
+    mean = member_scores.mean(1)
+    return mean if k == 0 else mean - k * member_scores.std(1, unbiased=False)
+
+
 def combined_reward(r_hp: torch.Tensor, r_d: torch.Tensor, alpha: float) -> torch.Tensor:
     """Eq. 12: ``r = alpha r^HP + (1 - alpha) r^D``."""
     return alpha * r_hp + (1.0 - alpha) * r_d

@@ -118,14 +118,41 @@ class AnsweredPairs:
 
 
 class PreferenceLearner(AnsweredPairs):
-    """The paper's H: the CNN of ``hitl.networks.ConvCritic``, E members per run, Adam on eq. 2."""
+    """The paper's H: the CNN of ``hitl.networks.ConvCritic``, E members per run, Adam on eq. 2.
 
-    def __init__(self, seeds, ensemble: int = 1, lr: float = 1e-3):
+    Two regularisers against fitting the answers' noise (ours, off by default): ``weight_decay``
+    (decoupled, AdamW; Loshchilov & Hutter 2019) and ``shift``: each training image moved by up
+    to ``shift`` pixels in x and y at every step (translation augmentation: W(.) centres a
+    glyph by its centre of mass, so a person's taste does not depend on a pixel's offset)."""
+
+    def __init__(self, seeds, ensemble: int = 1, lr: float = 1e-3, weight_decay: float = 0.0, shift: int = 0):
         self.P, self.E = len(seeds), int(ensemble)
+        if weight_decay < 0 or not 0 <= shift <= 4:
+            raise ValueError(f"weight_decay must be >= 0 and shift in 0..4 pixels; got {weight_decay}, {shift}")
         self.net = ConvCritic([stream_seed(s, e) for s in seeds for e in range(self.E)], "H")
-        self.opt = adam(self.net.parameters(), lr)
+        self.opt = (adam(self.net.parameters(), lr) if weight_decay == 0 else
+                    torch.optim.AdamW(self.net.parameters(), lr=lr, betas=(0.5, 0.999), weight_decay=weight_decay,
+                                      fused=True))
+        self.shift = int(shift)
         self.loss = PreferenceLoss(self.net)
         self._init_pairs()
+
+    @classmethod
+    def of(cls, seeds, cfg, ensemble: int | None = None) -> "PreferenceLearner":
+        """H as a ``HitlConfig`` sets it: its ensemble (or ``ensemble``), ``lr_H``, ``h_weight_decay``, ``h_shift``."""
+        return cls(seeds, cfg.ensemble if ensemble is None else ensemble, cfg.lr_H, cfg.h_weight_decay, cfg.h_shift)
+
+    def _shifted(self, x: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
+        """Every image of ``x [R, M, 1, 28, 28]`` translated by its own integer (dy, dx) in
+        [-shift, shift], the border filled with background (0)."""
+        a = self.shift
+        R, M = x.shape[:2]
+        d = torch.randint(-a, a + 1, (2, R * M), generator=gen)
+        pad = torch.nn.functional.pad(x.reshape(R * M, 28, 28), (a, a, a, a))
+        ar = torch.arange(28)
+        rows = (ar[None] + a - d[0][:, None])[:, :, None]
+        cols = (ar[None] + a - d[1][:, None])[:, None, :]
+        return pad[torch.arange(R * M)[:, None, None], rows, cols].reshape(x.shape)
 
     def _answered(self):
         """Every run's answered pairs in one store, rebuilt only when answers came in since the
@@ -170,6 +197,10 @@ class PreferenceLearner(AnsweredPairs):
             for j, k, times in rows:
                 pair[j, :len(k)], w[j, :len(k)] = k, times
             both = images[torch.cat([2 * pair, 2 * pair + 1], 1)]  # [P E, 2 m, 1, 28, 28]: lefts, then rights
+            if self.shift:
+                both = self._shifted(both, gen)
+            if self.shift:
+                both = self._shifted(both, gen)
             out = self.loss(TensorDict(left=both[:, :m], right=both[:, m:], mu=mus[pair], weight=w))
             self.opt.zero_grad()
             out["loss_preference"].backward()

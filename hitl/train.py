@@ -33,7 +33,7 @@ from hitl.config import HitlConfig
 from hitl.feedback import FeedbackSource
 from hitl.log import ComparisonLog, LoggedSource
 from hitl.losses import (DiscriminatorLoss, GeneratorLoss, alpha_schedule, combined_reward, knn_entropy_reward,
-                         standardize_rewards)
+                         pessimistic_reward, standardize_rewards)
 from hitl.networks import ConvCritic, Generator, adam
 from hitl.policy import make_policy, sample_actions
 from hitl.preference import PreferenceLearner, PreferenceModelFactory
@@ -98,7 +98,7 @@ class Algorithm2:
         self.preference_round = None
         if self.pref_idx:
             pseeds, pspecs = [seeds[r] for r in self.pref_idx], [self.specs[r] for r in self.pref_idx]
-            self.pref = (PreferenceLearner(pseeds, cfg.ensemble, cfg.lr_H) if preference_model is None
+            self.pref = (PreferenceLearner.of(pseeds, cfg) if preference_model is None
                          else preference_model(pseeds, pspecs))
             self.preference_round = PreferenceRound(
                 self.pref, self.sources, [Asker(s.run, s.user, s.numeral) for s in pspecs], cfg.K, cfg.selection,
@@ -190,11 +190,11 @@ class Algorithm2:
         ``r = alpha r^HP + (1 - alpha) r^D`` (eq. 12, alpha from eq. 13; ``r^D`` alone for the
         discriminator-only runs) plus ``beta r^ent`` (ours).  Returns (rewards ``[R, N]``, alpha)."""
         cfg = self.cfg
-        alpha = alpha_schedule(i, cfg.T, start=cfg.H if cfg.alpha == "delayed" else 0)
+        alpha = min(alpha_schedule(i, cfg.T, start=cfg.H if cfg.alpha == "delayed" else 0), cfg.alpha_max)
         r_d = torch.sigmoid(self.D(images))
         r_hp = torch.zeros_like(r_d)
         if self.pref is not None and alpha > 0:  # alpha = 0: H's reward has no weight, skip it
-            score = self.pref.scores if self.reward_model is None else self.reward_model
+            score = self.preference_scores if self.reward_model is None else self.reward_model
             r_hp[self.pref_idx] = torch.as_tensor(score(images[self.pref_idx]), dtype=r_d.dtype)
         # r^ent, the entropy of the run's writing (0 with diversity = 0: the paper)
         r_ent = knn_entropy_reward(images, cfg.diversity_k) if cfg.diversity > 0 else torch.zeros_like(r_d)
@@ -253,7 +253,10 @@ class Algorithm2:
         return torch.from_numpy(images).reshape(self.R, n, 1, 28, 28), xi
 
     def preference_scores(self, images: torch.Tensor) -> torch.Tensor:
-        """H's reward (ensemble mean) of images ``[P, n, 1, 28, 28]`` for each preference run."""
+        """H's reward r^HP of images ``[P, n, 1, 28, 28]`` for each preference run: the ensemble's
+        mean, or with ``pessimism`` k its mean - k std (``hitl.losses.pessimistic_reward``)."""
+        if self.cfg.pessimism > 0:
+            return pessimistic_reward(self.pref.member_scores(images), self.cfg.pessimism)
         return self.pref.scores(images)
 
     # -- checkpoints ----------------------------------------------------------------------

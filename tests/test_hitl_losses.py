@@ -198,3 +198,48 @@ def test_config_names_bad_fields_and_values():
         HitlConfig(N=16, K=4, diversity_k=16)
     paper = HitlConfig.paper()
     assert paper.alpha == "paper" and paper.h_steps == 1 and paper.diversity == 0.0 and not paper.diversity_fade
+
+
+def test_pessimistic_reward_is_the_ensembles_lower_bound():
+    from hitl.losses import pessimistic_reward
+
+    m = torch.tensor([[[1.0, 0.0], [3.0, 0.0]]])  # [P=1, E=2, n=2]
+    assert torch.equal(pessimistic_reward(m, 0.0), m.mean(1))
+    # mean 2 and 0, population std 1 and 0: 2 - 0.5 * 1, 0 - 0
+    assert torch.allclose(pessimistic_reward(m, 0.5), torch.tensor([[1.5, 0.0]]))
+
+
+def test_alpha_max_floors_the_discriminators_weight():
+    from hitl.config import HitlConfig
+    from hitl.runs import RunSpec
+    from hitl.train import Algorithm2
+    from tests_support import InkRater
+
+    cfg = HitlConfig(T=20, H=5, S=5, K=2, N=8, alpha_max=0.6)
+    algo = Algorithm2([RunSpec("ink/5", 5, user="ink", seed=0)], {"ink": InkRater()}, cfg)
+    images = torch.rand(1, 8, 1, 28, 28)
+    assert [algo.reward(i, images)[1] for i in (5, 10, 19)] == [0.0, pytest.approx(5 / 15), 0.6]
+
+
+def test_preference_options_are_checked():
+    from hitl.config import HitlConfig
+    from sim.config import ConfigError
+
+    for bad, why in [(dict(h_weight_decay=-1.0), "h_weight_decay"), (dict(h_shift=5), "h_shift"),
+                     (dict(pessimism=float("nan")), "pessimism"), (dict(alpha_max=0.0), "alpha_max"),
+                     (dict(pessimism=1.0, ensemble=1, selection="random"), "ensemble of at least 2")]:
+        with pytest.raises(ConfigError, match=why):
+            HitlConfig(**bad)
+
+
+def test_shift_augmentation_moves_each_image_within_its_bound():
+    from hitl.preference import PreferenceLearner
+
+    h = PreferenceLearner([0], shift=2)
+    x = torch.zeros(3, 50, 1, 28, 28)
+    x[..., 14, 14] = 1.0  # one ink pixel in the middle of every image
+    y = h._shifted(x, torch.Generator().manual_seed(0))
+    assert torch.equal(y.sum((-1, -2, -3)), x.sum((-1, -2, -3)))  # nothing lost inside the margin
+    where = y.reshape(150, 28 * 28).argmax(1)
+    dy, dx = where // 28 - 14, where % 28 - 14
+    assert dy.abs().max() == 2 and dx.abs().max() == 2 and len(set(zip(dy.tolist(), dx.tolist()))) == 25

@@ -98,7 +98,7 @@ def time_stack(specs, sources, cfg, regular: int = 5, rounds: int = 3, fit_round
                 fits = {}
                 for t in fit_rounds:
                     n = t * cfg.K  # the schedule's answers by round t, every pair answered (an upper bound)
-                    h = PreferenceLearner([int(s) for s in range(len(algo.pref_idx))], cfg.ensemble, cfg.lr_H)
+                    h = PreferenceLearner.of([int(s) for s in range(len(algo.pref_idx))], cfg)
                     for p in range(h.P):
                         for a, b in rng.integers(0, cfg.N, (n, 2)):
                             h.add(p, images[p, a].numpy(), images[p, b].numpy(), float(rng.choice([0.0, 0.5, 1.0])))

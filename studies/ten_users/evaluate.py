@@ -55,7 +55,7 @@ def query_efficiency(study: StudyConfig, cfg: HitlConfig, users, pools: dict) ->
     for mode in ("random", "active"):
         seeds = [stream_seed(study.seed, u.name, n) for u, n in cases]
         factory = preference_model(study.h_model, 3)
-        learner = (PreferenceLearner(seeds, ensemble=3, lr=cfg.lr_H) if factory is None
+        learner = (PreferenceLearner.of(seeds, cfg, ensemble=3) if factory is None
                    else factory(seeds, [RunSpec(f"efficiency/{u.name}/{n}", n, u.name) for u, n in cases]))
         askers = [Asker(f"efficiency/{mode}/{u.name}/{n}", u.name, n) for u, n in cases]
         round_ = PreferenceRound(learner, {u.name: u for u in users}, askers, cfg.K, mode, cfg.h_steps, cfg.h_batch)
