@@ -92,7 +92,8 @@ class PreferenceLoss(LossModule):
 
     Keys in (``tensor_keys``): ``left``, ``right`` (images ``[R, K, 1, 28, 28]``), ``mu``
     (``[R, K]``) and an optional ``weight`` (``[R, K]``, 0 for padding).  Out:
-    ``loss_preference`` and the ``accuracy`` on the decisive pairs.
+    ``loss_preference`` (the sum over runs), ``loss_preference_per_run`` (``[R]``, detached) and
+    the ``accuracy`` on the decisive pairs.
     """
 
     @dataclass
@@ -115,16 +116,18 @@ class PreferenceLoss(LossModule):
         h = self.preference_network(torch.cat([left, right], 1))
         w = td.get(keys.weight, torch.ones_like(mu))
         per_pair = preference_loss(h[:, :k], h[:, k:], mu, w)
-        loss = (per_pair.sum(1) / w.sum(1).clamp_min(1.0)).sum()
+        per_run = per_pair.sum(1) / w.sum(1).clamp_min(1.0)
+        loss = per_run.sum()
         acc = ((h[:, :k] > h[:, k:]).float() == (mu > 0.5).float()).float()
         decisive = (mu != 0.5).float() * w
-        return TensorDict(loss_preference=loss,
+        return TensorDict(loss_preference=loss, loss_preference_per_run=per_run.detach(),
                           accuracy=(acc * decisive).sum() / decisive.sum().clamp_min(1.0))
 
 
 class DiscriminatorLoss(LossModule):
     """Eq. 7 with label smoothing.  Keys in (``tensor_keys``): ``real`` and ``fake`` (images
-    ``[R, n, 1, 28, 28]``).  Out: ``loss_discriminator``, ``d_real``, ``d_fake``."""
+    ``[R, n, 1, 28, 28]``).  Out: ``loss_discriminator`` (the sum over runs),
+    ``loss_discriminator_per_run`` (``[R]``, detached), ``d_real``, ``d_fake``."""
 
     @dataclass
     class _AcceptedKeys:
@@ -147,10 +150,12 @@ class DiscriminatorLoss(LossModule):
         u = torch.rand(logits.shape, generator=generator)
         target = torch.cat([lo_r + (hi_r - lo_r) * u[:, :n], lo_f + (hi_f - lo_f) * u[:, n:]], 1)
         # -[y log D + (1 - y) log(1 - D)] with D = sigmoid(logit); y > 1 is the paper's choice
-        loss = F.binary_cross_entropy_with_logits(logits, target, reduction="none").mean(1).sum()
+        per_run = F.binary_cross_entropy_with_logits(logits, target, reduction="none").mean(1)
+        loss = per_run.sum()
         with torch.no_grad():
             d = torch.sigmoid(logits)
-        return TensorDict(loss_discriminator=loss, d_real=d[:, :n].mean(), d_fake=d[:, n:].mean())
+        return TensorDict(loss_discriminator=loss, loss_discriminator_per_run=per_run.detach(), d_real=d[:, :n].mean(),
+                          d_fake=d[:, n:].mean())
 
 
 class GeneratorLoss(LossModule):
@@ -160,7 +165,8 @@ class GeneratorLoss(LossModule):
 
     Keys in: the actor's own (``z``, ``[R, N, z_dim]``) and, renamed with ``set_keys``,
     ``action`` (the raw samples ``[R, N, N_p, 3]``, scored as stored) and ``reward`` (``[R, N]``).  Out:
-    ``loss_generator`` and the mean ``log_prob``.  ``baseline``: ``"none"`` (the paper) or
+    ``loss_generator`` (the sum over runs), ``loss_generator_per_run`` (``[R]``, detached) and the mean
+    ``log_prob``.  ``baseline``: ``"none"`` (the paper) or
     ``"mean"`` (the batch's mean reward, per run: unbiased up to O(1/N) and much lower variance).
     """
 
@@ -188,5 +194,6 @@ class GeneratorLoss(LossModule):
         if self.baseline == "mean":
             reward = reward - reward.mean(1, keepdim=True)
         logp = self.log_prob(td)
-        loss = -(logp * reward.detach()).mean(1).sum()
-        return TensorDict(loss_generator=loss, log_prob=logp.detach().mean())
+        per_run = -(logp * reward.detach()).mean(1)
+        loss = per_run.sum()
+        return TensorDict(loss_generator=loss, loss_generator_per_run=per_run.detach(), log_prob=logp.detach().mean())

@@ -175,6 +175,10 @@ class PreferenceLearner(AnsweredPairs):
             out["loss_preference"].backward()
             self.opt.step()
             acc = float(out["accuracy"])
+        # eq. 2 of the last minibatch per run (mean over its members; NaN: a run without
+        # answers yet), for the training curves (hitl.curves)
+        per_member = out["loss_preference_per_run"].reshape(P, E).mean(1)
+        self.last_loss = torch.where(torch.tensor([p in chosen for p in range(P)]), per_member, float("nan"))
         return acc
 
     @torch.no_grad()

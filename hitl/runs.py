@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
+from typing import Sequence
 
 NOPREF = "nopref"  # the user part of a discriminator-only run's name
 _NAME = re.compile(r"^(?P<user>[^/]+)/(?P<numeral>\d)/s(?P<seed>-?\d+)$")
@@ -46,3 +47,16 @@ class RunSpec:
     def of(cls, user: str, numeral: int, seed: int = 0) -> "RunSpec":
         """The run of ``user`` (``""``: discriminator-only) for ``numeral`` and ``seed``, named by run_name."""
         return cls(run_name(user, numeral, seed), int(numeral), user=user, preference=bool(user), seed=int(seed))
+
+
+def describe_runs(specs: Sequence[RunSpec], most: int = 4) -> str:
+    """A group of runs in words: how many, whose (the discriminator-only runs as "without
+    preference"), which numerals and seeds; long lists are cut after ``most`` names."""
+    def listed(values) -> str:
+        values = list(dict.fromkeys(values))
+        return ", ".join(map(str, values[:most])) + (f" +{len(values) - most} more" if len(values) > most else "")
+
+    users = [s.user for s in specs if s.preference] + (["without preference"] if any(not s.preference for s in specs)
+                                                       else [])
+    return (f"{len(specs)} runs (users {listed(users)}; numerals {listed(sorted({s.numeral for s in specs}))}; "
+            f"seeds {listed(sorted({s.seed for s in specs}))})")

@@ -38,7 +38,7 @@ from hitl.networks import ConvCritic, Generator, adam
 from hitl.policy import make_policy, sample_actions
 from hitl.preference import PreferenceLearner, PreferenceModelFactory
 from hitl.preference_round import Asker, PreferenceRound
-from hitl.runs import RunSpec
+from hitl.runs import RunSpec, describe_runs
 from sim.datasets import DigitData, load_digits
 from sim.env import WritingEnv
 from sim.seeding import numpy_rng, stream_seed, torch_generator
@@ -48,6 +48,9 @@ from sim.seeding import numpy_rng, stream_seed, torch_generator
 #   "z" [R, N, z_dim], "action" [R, N, N_p, 3] (the raw samples), ("next", "image") [R, N, 1, 28, 28],
 #   and "reward" [R, N], set at training time from the current D and H (eq. 12).
 IMAGE = ("next", "image")
+PROGRESS_EVERY = 50  # iterations between progress lines when stderr is not a terminal
+
+
 
 
 class Algorithm2:
@@ -108,6 +111,7 @@ class Algorithm2:
         self.loss_D = DiscriminatorLoss(self.D, (cfg.real_label_lo, cfg.real_label_hi),
                                         (cfg.fake_label_lo, cfg.fake_label_hi))
         self.history: list[dict] = []
+        self.last_losses: dict[str, torch.Tensor] = {}  # the last iteration's losses per run (see step)
         self.iteration = 0
         # CPU seconds per part of Algorithm 2 (collect, discriminator, preference, reward,
         # generator), for the speed report and the study's cost
@@ -164,11 +168,16 @@ class Algorithm2:
                 out["loss_discriminator"].backward()
                 self.opt_D.step()
             metrics.update(d_real=float(out["d_real"]), d_fake=float(out["d_fake"]))
+        # this iteration's losses per run, for the training curves (``hitl.curves``); not
+        # in the history (nor so in the checkpoint)
+        self.last_losses = {"D": out["loss_discriminator_per_run"]}
 
         # lines 6-9: human-machine interaction and the preference network (Algorithm 1)
         if self.preference_round is not None and i > cfg.H and i % cfg.S == 0:
             with clock("preference"):
                 metrics.update(self._preference_round(i, batch))
+            if getattr(self.pref, "last_loss", None) is not None:
+                self.last_losses["H"] = self.pref.last_loss
 
         # lines 10-11: combined reward, eq. 12 with alpha from eq. 13
         with clock("reward"):
@@ -180,6 +189,7 @@ class Algorithm2:
             self.opt_G.zero_grad()
             out_g["loss_generator"].backward()
             self.opt_G.step()
+        self.last_losses["G"] = out_g["loss_generator_per_run"]
         metrics.update(alpha=alpha, empty=float(images.flatten(2).amax(-1).eq(0).float().mean()))
         self.history.append(metrics)
         return metrics
@@ -220,12 +230,16 @@ class Algorithm2:
         cfg = self.cfg
         until = cfg.T if until is None else min(until, cfg.T)
         it = range(self.iteration, until)
-        bar = None
+        bar, mode = None, "quiet"
         if self.progress is not False and self.progress is not None:
+            from sim.progress import display_mode
+
+            mode = display_mode()
+        if mode == "bar":
             from tqdm import tqdm
 
             pos = self.progress if type(self.progress) is int else None  # stacked bars, one per process
-            bar = tqdm(it, desc=f"Algorithm 2 ({self.R} runs)", leave=False, initial=self.iteration, total=cfg.T,
+            bar = tqdm(it, desc=f"Algorithm 2, {self.describe()}", leave=False, initial=self.iteration, total=cfg.T,
                        position=pos, mininterval=2.0)
             it = bar
         for i in it:
@@ -233,11 +247,20 @@ class Algorithm2:
             self.iteration = i + 1
             if bar is not None:
                 bar.set_postfix(d_fake=f"{m['d_fake']:.2f}", alpha=f"{m['alpha']:.2f}")
+            elif mode == "lines" and (self.iteration % PROGRESS_EVERY == 0 or self.iteration == cfg.T):
+                from sim.progress import stamp_line
+
+                stamp_line(f"Algorithm 2, {self.describe()}: iteration {self.iteration}/{cfg.T}, "
+                           f"D(fake) {m['d_fake']:.2f}, alpha {m['alpha']:.2f}")
             if self.out_dir is not None and (self.iteration % cfg.checkpoint_every == 0 or self.iteration == cfg.T):
                 self.save_checkpoint(self.out_dir / "checkpoint.pt")
             if on_iteration is not None:
                 on_iteration(self, i)
         return self
+
+    def describe(self) -> str:
+        """The runs in words: ``"12 runs (users Ada, Ben; numerals 3, 8; seeds 0, 1)"``."""
+        return describe_runs(self.specs)
 
     # -- using the trained runs ------------------------------------------------------------
     @torch.no_grad()

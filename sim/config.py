@@ -119,9 +119,13 @@ def check_sections(path, sections: Iterable[str]) -> None:
 
 
 def add_dataclass_args(parser: argparse.ArgumentParser, cls, prefix: str = "") -> None:
-    """One ``--field`` option per dataclass field (default None: 'not given')."""
+    """One ``--field`` option per dataclass field (default None: 'not given').  A boolean field's
+    option may stand alone for true (``--quiet`` is ``--quiet true``)."""
+    hints = get_type_hints(cls)
     for f in fields(cls):
+        flag = hints.get(f.name) is bool
         parser.add_argument(f"--{prefix}{f.name}", dest=f"{prefix}{f.name}", default=None,
+                            **({"nargs": "?", "const": "true"} if flag else {}),
                             help=f"{cls.__name__}.{f.name} (default {f.default!r})")
 
 
