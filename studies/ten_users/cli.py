@@ -21,14 +21,17 @@ from hitl.runs import NOPREF
 from sim.config import ConfigError, add_dataclass_args, check_sections, load_file, resolve
 from sim.errors import Parser, one_error_path
 from sim.files import Lock, remove_stale_temps, write_atomic
+from sim.progress import Phase, display_mode
 from studies.ten_users.config import StudyConfig, hitl_config
-from studies.ten_users.evaluate import evaluate, load_results
+from studies.ten_users.cost import memory_summary, peak_rss_bytes
+from studies.ten_users.evaluate import evaluate, evaluation_steps, load_results
 from studies.ten_users.plan import LOCK, LOG, plan_jobs, plan_runs
-from studies.ten_users.report import write_report
-from studies.ten_users.train import run_training
+from studies.ten_users.progress import StudyMonitor
+from studies.ten_users.report import report_steps, write_report
+from studies.ten_users.train import concurrent_groups, run_training
 
 # options of the study that do not change its numbers (left out of its identity)
-_NOT_IDENTITY = ("workers", "progress", "ray", "out")
+_NOT_IDENTITY = ("workers", "progress", "quiet", "progress_every", "logger", "log_every", "ray", "out")
 
 
 def _listed(names: list[str], most: int = 10) -> str:
@@ -125,26 +128,36 @@ def run_study(study: StudyConfig, base: HitlConfig | None = None) -> dict:
             log.claim_for_study()  # a log of another study is refused before anything is written
         write_atomic(ident_path, json.dumps(identity, indent=1).encode())
         runs = plan_runs(study, [u.name for u in users])
+        # progress on stderr (bars on a terminal, timestamped lines elsewhere, none with --quiet):
+        # it reads what the computation writes and changes no number
+        mode = display_mode(quiet=not study.shows_progress())
+        jobs = plan_jobs(study, cfg, runs, out, json.dumps(settings))
         t0 = time.time()
-        dirs = run_training(study, plan_jobs(study, cfg, runs, out, json.dumps(settings)))
+        with StudyMonitor(jobs, concurrent_groups(study, jobs), mode, study.progress_every):
+            dirs = run_training(study, jobs)
         t_train = time.time() - t0
         images, meta = load_results(dirs)
         t1, c1 = time.time(), time.process_time()
-        ev = evaluate(study, cfg, users, images, meta)
+        with Phase("evaluation", evaluation_steps(study, images), mode) as phase:
+            ev = evaluate(study, cfg, users, images, meta, phase)
         t2, c2 = time.time(), time.process_time()
-        findings = write_report(study, cfg, ev, images, meta, out)
-        findings["wall_seconds"] = {"training": t_train, "evaluation": t2 - t1, "report": time.time() - t2,
-                                    "total": time.time() - t0}
         # CPU seconds: each group's parts of Algorithm 2 (summed over groups), then this
         # process's evaluation and report
         parts: dict[str, float] = {}
         for g in meta["cpu_seconds"]:
             for k, v in g.items():
                 parts[k] = parts.get(k, 0.0) + v
-        findings["cpu_seconds"] = {"training_by_part": parts, "evaluation": c2 - c1,
-                                   "report": time.process_time() - c2}
+        cost = {"cpu_seconds": {"training_by_part": parts, "evaluation": c2 - c1},
+                "wall_seconds": {"training": t_train, "evaluation": t2 - t1},
+                "memory": memory_summary(meta["peak_rss_bytes"], concurrent_groups(study, jobs), peak_rss_bytes())}
+        with Phase("report", report_steps(ev, meta), mode) as phase:
+            findings = write_report(study, cfg, ev, images, meta, out, users=users, cost=cost, phase=phase)
+        findings["wall_seconds"] = {"training": t_train, "evaluation": t2 - t1, "report": time.time() - t2,
+                                    "total": time.time() - t0}
+        findings["cpu_seconds"] = {**cost["cpu_seconds"], "report": time.process_time() - c2}
         write_atomic(out / "findings.json", json.dumps(findings, indent=1, default=float).encode())
     return findings
+
 
 
 def parse_configs(args) -> tuple[StudyConfig, HitlConfig]:

@@ -4,6 +4,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 from hitl.config import HitlConfig
+from hitl.curves import check_logger
 from hitl.feedback import check_user_name
 from sim.config import ConfigError
 from sim.writers import WRITERS
@@ -47,7 +48,11 @@ class StudyConfig:
     #                          users' true utilities ("oracle"; H still learns from the answers)
     h_model: str = "cnn"  # H: the paper's CNN ("cnn") or a Bradley-Terry model linear in style
     #                       descriptors ("descriptors", oracles.style.descriptors; ours)
-    progress: bool = True
+    progress: bool = True  # progress on stderr: bars on a terminal, timestamped lines elsewhere
+    quiet: bool = False  # no progress at all (as progress = false)
+    progress_every: int = 50  # iterations between a group's progress lines when stderr is not a terminal
+    logger: str = "csv"  # training curves through TorchRL's loggers: "csv", "tensorboard" (extra) or "none"
+    log_every: int = 10  # iterations between the curves' points of D's and G's losses
 
     def __post_init__(self):
         if self.workers < 1 or self.groups < 1:
@@ -74,10 +79,19 @@ class StudyConfig:
         if self.efficiency_users < 0 or self.efficiency_numerals < 0 or self.efficiency_rounds < 1:
             raise ConfigError("efficiency_users and efficiency_numerals must be >= 0 and efficiency_rounds >= 1; got "
                               f"{self.efficiency_users}, {self.efficiency_numerals}, {self.efficiency_rounds}")
+        if self.progress_every < 1 or self.log_every < 1:
+            raise ConfigError(f"progress_every and log_every must be >= 1; got {self.progress_every}, "
+                              f"{self.log_every}")
+        check_logger(self.logger)
         self.numeral_list()
         self.seed_list()
         self.user_list()
         self.human_list()
+
+    def shows_progress(self) -> bool:
+        """Progress is shown unless ``--quiet`` (or ``--progress false``); never while a person
+        answers at this terminal (the prompt is theirs; it numbers the rounds itself)."""
+        return self.progress and not self.quiet and not self.human
 
     def numeral_list(self) -> list[int]:
         nums = _int_list(self.numerals, "numerals")

@@ -10,6 +10,7 @@ import numpy as np
 
 from hitl.config import HitlConfig
 from hitl.runs import NOPREF, RunSpec, run_name
+from sim.progress import NoPhase, Phase
 from studies.ten_users.config import StudyConfig
 from studies.ten_users.plan import RESULT
 from studies.ten_users.train import preference_model
@@ -20,7 +21,8 @@ D_ONLY = ""  # the discriminator-only framework's user: run_name(D_ONLY, d, s) i
 
 def load_results(dirs: list[Path]) -> tuple[dict[str, np.ndarray], dict]:
     """Each run's final writing ``{run: [n, 1, 28, 28]}`` and the groups' metadata."""
-    images, meta = {}, {"h_accuracy": {}, "curves": [], "answers": {}, "seconds": [], "cpu_seconds": []}
+    images, meta = {}, {"h_accuracy": {}, "curves": [], "answers": {}, "seconds": [], "cpu_seconds": [],
+                        "peak_rss_bytes": []}
     for d in dirs:
         info = json.load(open(d / RESULT))
         arr = np.load(d / "result.npz")["images"].astype(np.float32) / 255
@@ -31,10 +33,11 @@ def load_results(dirs: list[Path]) -> tuple[dict[str, np.ndarray], dict]:
         meta["curves"].append(info["curves"])
         meta["seconds"].append(info["seconds"])
         meta["cpu_seconds"].append(info.get("cpu_seconds_by_part", {}))
+        meta["peak_rss_bytes"].append(info.get("peak_rss_bytes", 0))
     return images, meta
 
 
-def query_efficiency(study: StudyConfig, cfg: HitlConfig, users, pools: dict) -> dict:
+def query_efficiency(study: StudyConfig, cfg: HitlConfig, users, pools: dict, phase: Phase | None = None) -> dict:
     """H's held-out accuracy against the number of answers, random against active selection.
 
     For each (user, numeral): a pool of the discriminator-only model's final writing, split
@@ -73,6 +76,8 @@ def query_efficiency(study: StudyConfig, cfg: HitlConfig, users, pools: dict) ->
             shown = torch.stack([torch.as_tensor(pools[n][rng.choice(len(pools[n]) // 2, cfg.N, replace=False)])
                                  for (_, n), rng in zip(cases, rngs)])
             round_(t, shown, rngs, torch_generator(study.seed, mode, t))
+            if phase is not None:
+                phase.advance()
             for p in range(len(cases)):
                 acc[p, t] = learner.accuracy(p, *test[p])
         curves[mode] = acc
@@ -111,17 +116,34 @@ class Evaluation:
         return self.inter_mean / self.intra_mean if self.intra_mean and np.isfinite(self.intra_mean) else float("nan")
 
 
-def evaluate(study: StudyConfig, cfg: HitlConfig, users, images: dict, meta: dict) -> Evaluation:
+def evaluation_steps(study: StudyConfig, images: dict) -> int:
+    """Steps of :func:`evaluate` for its phase's progress: a set's features, then per numeral
+    its FID and KID, its divergence and its win rates, the permutation test, and the
+    query-efficiency rounds (random and active)."""
+    nums = len(study.numeral_list())
+    eff = 2 * study.efficiency_rounds if study.efficiency_users > 0 and study.efficiency_numerals > 0 else 0
+    return len(images) + nums + 3 * nums + 1 + eff
+
+
+def evaluate(study: StudyConfig, cfg: HitlConfig, users, images: dict, meta: dict,
+             phase: Phase | None = None) -> Evaluation:
+    """Every number of the report from the runs' final writing; ``phase`` shows how far it is
+    (:func:`evaluation_steps` steps) and changes nothing."""
+    phase = phase or NoPhase()
     from oracles import survey
     from sim.datasets import load_digits
     from studies.divergence import fid_matrix, permutation_test, ratio
     from studies.metrics import FeatureExtractor, feature_stats, frechet_distance, kid
 
     data = load_digits()
-    fx = FeatureExtractor.for_digits(data=data, progress=study.progress)
+    phase.stage("the FID features (digit classifier)")
+    fx = FeatureExtractor.for_digits(data=data, progress=study.progress and phase.mode == "bar")
     nums, seeds, names = study.numeral_list(), study.seed_list(), [u.name for u in users]
     n = study.samples
-    feats = {k: fx(v[:n]) for k, v in images.items()}
+    feats = {}
+    for k, v in images.items():
+        feats[k] = fx(v[:n])
+        phase.advance()
     rng = np.random.default_rng(study.seed)
     mnist_feats = {}
     for d in nums:
@@ -129,12 +151,14 @@ def evaluate(study: StudyConfig, cfg: HitlConfig, users, images: dict, meta: dic
         if len(real) < n:
             raise ValueError(f"only {len(real)} MNIST images of {d}; samples must be <= that for equal counts")
         mnist_feats[d] = fx(real[rng.choice(len(real), n, replace=False)])
+        phase.advance()
     mnist_stats = {d: feature_stats(f) for d, f in mnist_feats.items()}
 
     def fid_mnist(user, d, s):
         return frechet_distance(*feature_stats(feats[run_name(user, d, s)]), *mnist_stats[d])
 
     # Table 3: FID against MNIST, mean over seeds
+    phase.stage("Table 3: FID and KID against MNIST")
     t3_rows, t3 = [], {}
     for d in nums:
         row = [d]
@@ -144,13 +168,18 @@ def evaluate(study: StudyConfig, cfg: HitlConfig, users, images: dict, meta: dic
         t3_rows.append(row)
     t3_headers = ["Digit", *names, "Without Preference Network"]
     nopref_best = sum(1 for d in nums if t3[(NOPREF, d)] <= min(t3[(u, d)] for u in names))
-    kid_rows = [[d] + [float(np.mean([kid(feats[run_name(u, d, s)], mnist_feats[d], seed=study.seed) for s in seeds]))
-                       for u in names + [D_ONLY]] for d in nums]
+    kid_rows = []
+    for d in nums:
+        kid_rows.append([d] + [float(np.mean([kid(feats[run_name(u, d, s)], mnist_feats[d], seed=study.seed)
+                                              for s in seeds])) for u in names + [D_ONLY]])
+        phase.advance()
 
     # divergence: sets (user, seed) per numeral
     labels = np.array([i for i, _ in enumerate(names) for _ in seeds])
     mats, inter_user = [], np.zeros((len(names), len(names)))
+    phase.stage("divergence: FID between every two users' writing")
     for d in nums:
+        phase.advance()
         m = fid_matrix([feats[run_name(u, d, s)] for u in names for s in seeds])
         mats.append(m)
         k = len(seeds)
@@ -161,7 +190,9 @@ def evaluate(study: StudyConfig, cfg: HitlConfig, users, images: dict, meta: dic
                     inter_user[i, j] += (block[~np.eye(k, dtype=bool)].mean() if k > 1 else np.nan) / len(nums)
                 else:
                     inter_user[i, j] += block.mean() / len(nums)
+    phase.stage(f"the permutation test ({study.permutations} permutations)")
     perm = permutation_test(mats, labels, study.permutations, seed=study.seed) if len(seeds) > 1 and len(names) > 1 else {}
+    phase.advance()
     off = ~np.eye(len(names), dtype=bool)
     inter_mean = float(inter_user[off].mean()) if len(names) > 1 else float("nan")
     intra_mean = float(np.diag(inter_user).mean()) if len(seeds) > 1 else float("nan")
@@ -171,7 +202,9 @@ def evaluate(study: StudyConfig, cfg: HitlConfig, users, images: dict, meta: dic
     wins = np.full((len(names), len(names), len(nums)), 0.5)
     w_nopref = np.zeros((len(names), len(nums)))
     g_idx = np.zeros((len(names), len(nums)), int)
+    phase.stage("win rates and the survey (every oracle judges)")
     for t, d in enumerate(nums):
+        phase.advance()
         sets = {v: np.concatenate([images[run_name(v, d, s)] for s in seeds]) for v in names + [D_ONLY]}
         for i, u in enumerate(users):
             w_nopref[i, t] = u.win_rate(sets[u.name], sets[D_ONLY], d)
@@ -191,7 +224,8 @@ def evaluate(study: StudyConfig, cfg: HitlConfig, users, images: dict, meta: dic
     eff = {}
     if study.efficiency_users > 0:
         pools = {d: images[run_name(D_ONLY, d, seeds[0])] for d in nums[:study.efficiency_numerals]}
-        eff = query_efficiency(study, cfg, users[:study.efficiency_users], pools)
+        phase.stage("query efficiency: random against active pairs")
+        eff = query_efficiency(study, cfg, users[:study.efficiency_users], pools, phase)
 
     survey_counts = {g: sum(1 for v in grades.values() if v == g) for g in GRADES}
     per_numeral = [[d, *ratio(m, labels)] for d, m in zip(nums, mats)]  # one seed: intra and ratio NaN

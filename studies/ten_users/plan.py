@@ -42,8 +42,11 @@ class GroupJob:
     panel: str = ""  # panel file ("" = the default panel)
     samples: int = 500  # final samples per run
     seed: int = 0  # evaluation sampling
-    progress: bool = False
-    position: int = 0  # the progress bar's line (one per worker process)
+    progress: bool = False  # keep the group's progress record (hitl.progress) for the study's display
+    progress_every: int = 50  # the display's line interval: the record is written at its multiples too
+    name: str = "group 1 of 1"  # the group, in the study's progress and curves
+    logger: str = "csv"  # the training curves' TorchRL logger (hitl.curves): csv, tensorboard or none
+    log_every: int = 10  # iterations between the curves' D and G points
     human: tuple[str, ...] = ()  # users answered by a person at this terminal
     arm_workers: int = 0  # Ray arm workers feeding the learner (0: in-process collection)
     ray: str = ""  # the Ray address, with arm_workers
@@ -58,8 +61,11 @@ class GroupJob:
 
 def plan_jobs(study: StudyConfig, cfg: HitlConfig, runs: list[RunSpec], out: Path,
               log_settings: str = "{}") -> list[GroupJob]:
+    groups = split_groups(runs, study.groups)
     return [GroupJob(dir=str(out / "work" / f"group{k}"), specs=tuple(g), hitl=cfg, log=str(out / LOG),
-                     panel=study.panel, samples=study.samples, seed=study.seed, progress=study.progress,
-                     position=k % study.workers, human=tuple(study.human_list()), arm_workers=study.arm_workers,
-                     ray=study.ray, reward=study.reward, h_model=study.h_model, log_settings=log_settings)
-            for k, g in enumerate(split_groups(runs, study.groups))]
+                     panel=study.panel, samples=study.samples, seed=study.seed, progress=study.shows_progress(),
+                     progress_every=study.progress_every, name=f"group {k + 1} of {len(groups)}",
+                     human=tuple(study.human_list()), arm_workers=study.arm_workers, ray=study.ray,
+                     reward=study.reward, h_model=study.h_model, log_settings=log_settings, logger=study.logger,
+                     log_every=study.log_every)
+            for k, g in enumerate(groups)]

@@ -15,11 +15,14 @@ from pathlib import Path
 
 import numpy as np
 
+from hitl.curves import TrainingCurves
 from hitl.preference import PreferenceModelFactory
+from hitl.progress import RECORD, ProgressRecord
 from hitl.runs import RunSpec
 from sim.config import ConfigError
 from sim.files import private_dir, write_atomic
 from studies.ten_users.config import H_MODELS, StudyConfig
+from studies.ten_users.cost import peak_rss_bytes
 from studies.ten_users.plan import RESULT, GroupJob
 
 HELD_OUT = 400  # held-out writing per run for H's accuracy (its own stream of the evaluation seed)
@@ -101,7 +104,7 @@ def train_group(job: GroupJob) -> str:
     try:
         log.check_runs(job.runs)  # no answer of these runs was given under other settings
         users = {u: sources[u] for u in {s.user for s in specs if s.preference}}
-        bar = job.position if job.progress else False
+        bar = False  # the study's process shows the progress, from the group's record (hitl.progress)
         reward_model = true_utility_reward(specs, panel) if job.reward == "oracle" else None
         h_factory = preference_model(job.h_model, cfg.ensemble)
         if job.arm_workers:  # arm workers anywhere in the Ray cluster feed this learner
@@ -113,10 +116,22 @@ def train_group(job: GroupJob) -> str:
         else:
             algo = Algorithm2(specs, users, cfg, log=log, out_dir=gdir, progress=bar, reward_model=reward_model,
                               preference_model=h_factory)
+        watchers = []  # what watches the training: they read it and change no number
+        record = None
+        if job.progress:
+            record = ProgressRecord(gdir / RECORD, job.name, specs, cfg.T, cfg.H, cfg.S, algo.iteration,
+                                    line_every=job.progress_every)
+            watchers.append(record)
+        training_curves = TrainingCurves(job.logger, gdir / "curves", job.log_every)
+        watchers.append(training_curves)
         try:
-            algo.train()
+            algo.train(on_iteration=lambda a, i: [w(a, i) for w in watchers])
         except SessionQuit as quit_:  # a person stopped: every answer is in the study's log
             raise quit_.kept_in(job.log) from None
+        finally:
+            training_curves.close()
+        if record is not None:
+            record.stage("sampling")
         images, _ = algo.sample(job.samples, seed=job.seed)
         held, _ = algo.sample(HELD_OUT, seed=job.seed, stream="held out")
         h_acc = held_out_accuracy(algo, specs, panel, held) if algo.pref is not None else {}
@@ -129,8 +144,11 @@ def train_group(job: GroupJob) -> str:
         }
         result = {"runs": job.runs, "h_accuracy": h_acc, "curves": curves,
                   "answers": {s.run: log.count(s.run) for s in specs if s.preference}, "seconds": time.time() - t0,
-                  "cpu_seconds": time.process_time() - c0, "cpu_seconds_by_part": cpu_by_part(algo)}
+                  "cpu_seconds": time.process_time() - c0, "cpu_seconds_by_part": cpu_by_part(algo),
+                  "peak_rss_bytes": peak_rss_bytes()}
         write_atomic(done, json.dumps(result).encode())  # last: a group with its result.json is finished
+        if record is not None:
+            record.stage("finished")
         algo.close()
     finally:
         log.close()
@@ -163,10 +181,23 @@ def die_with_parent(parent: int) -> None:
         os._exit(1)
 
 
+def in_this_process(study: StudyConfig, jobs: list[GroupJob]) -> bool:
+    """Whether the groups train here, one after another (a person at the terminal, Ray arm
+    workers, one worker or one group)."""
+    return bool(study.arm_workers or study.human_list() or (not study.ray and (len(jobs) == 1 or study.workers == 1)))
+
+
+def concurrent_groups(study: StudyConfig, jobs: list[GroupJob]) -> int:
+    """How many groups train at once (as :func:`run_training` runs them)."""
+    if in_this_process(study, jobs):
+        return 1
+    return len(jobs) if study.ray else min(len(jobs), study.workers)
+
+
 def run_training(study: StudyConfig, jobs: list[GroupJob]) -> list[Path]:
     """Train every group: in this process (a person at the terminal, Ray arm workers, one
     worker), as Ray tasks (``--ray``), or in ``workers`` spawned processes that die with this one."""
-    if study.arm_workers or study.human_list() or (not study.ray and (len(jobs) == 1 or study.workers == 1)):
+    if in_this_process(study, jobs):
         # the learners run here, one group after another (a person answers at this terminal;
         # or the arms run on Ray)
         return [Path(train_group(j)) for j in jobs]

@@ -1,0 +1,147 @@
+"""The README's tables of the ten-user study, generated from a run's ``findings.json`` (and its
+``divergence_by_numeral.csv`` beside it), so that no figure in the README is typed by hand:
+
+    python -m studies.ten_users.readme runs/ten_users            # or .../findings.json
+
+prints the claims table of "What the default study found", the line on H's held-out accuracy,
+and the run's cost (CPU seconds by part, peak memory, disk, wall time).
+"""
+from __future__ import annotations
+
+import csv
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from sim.errors import Parser, UserError, one_error_path
+from studies.ten_users.cost import human_bytes, named_parts, training_cpu_seconds
+
+NOPREF = "nopref"
+
+
+def load(path: str | Path) -> tuple[dict, list[list[str]]]:
+    """A run's findings and its per-numeral divergence rows (``[]`` where the CSV is missing)."""
+    p = Path(path)
+    p = p / "findings.json" if p.is_dir() else p
+    try:
+        findings = json.loads(p.read_text())
+    except FileNotFoundError:
+        raise UserError(f"{p}: no such file (give a study's output folder or its findings.json)") from None
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        raise UserError(f"{p}: not a study's findings (not JSON)") from None
+    for key in ("table3", "win_rate_vs_nopref", "inter_user_fid", "survey"):
+        if key not in findings:
+            raise UserError(f"{p}: not a ten-user study's findings (no {key!r})")
+    rows = []
+    by_numeral = p.parent / "divergence_by_numeral.csv"
+    if by_numeral.exists():
+        with open(by_numeral, newline="") as fh:
+            rows = list(csv.reader(fh))[1:]
+    return findings, rows
+
+
+def _fid(v: float) -> str:
+    return f"{v:.0f}"
+
+
+def claims_table(f: dict, by_numeral: list[list[str]]) -> str:
+    t3 = f["table3"]
+    nums = sorted({int(k.split("/")[1]) for k in t3})
+    users = sorted({k.split("/")[0] for k in t3} - {NOPREF}, key=list(f["win_rate_vs_nopref"]).index)
+    misses = []
+    for d in nums:
+        best = min(users, key=lambda u: t3[f"{u}/{d}"])
+        if t3[f"{best}/{d}"] < t3[f"{NOPREF}/{d}"]:
+            misses.append(f"{d}: {best}'s {_fid(t3[f'{best}/{d}'])} against {_fid(t3[f'{NOPREF}/{d}'])}")
+    n_best, n = f["nopref_smallest_fid_numerals"], f["numerals"]
+    rows = ["| claim | measured | holds? |", "|---|---|---|"]
+    need = int(np.ceil(0.8 * n))
+    rows.append(f"| without-preference model has the smallest FID in at least {need} of {n} numerals | {n_best} of {n}"
+                + (f" (not {'; '.join(misses)})" if misses else "") + f" | {'yes' if n_best >= need else 'no'} |")
+    ratio = f["divergence_ratio"]
+    div = f"{_fid(f['inter_user_fid'])} vs {_fid(f['intra_user_fid'])}, ratio {ratio:.2f}"
+    if by_numeral:
+        r = {int(row[0]): float(row[3]) for row in by_numeral if row[3] not in ("", "nan")}
+        if r:
+            lo, hi = min(r, key=r.get), max(r, key=r.get)
+            div += (f" (mean of per-numeral ratios {np.mean(list(r.values())):.2f}, from {r[lo]:.2f} for {lo} to "
+                    f"{r[hi]:.2f} for {hi})")
+    perm = f.get("permutation") or {}
+    if perm:
+        div += (f"; permutation test p = {perm['p_value']:.2g}, null mean {perm['null_mean']:.2f}, "
+                f"null 95% {perm['null_95']:.2f}")
+    significant = bool(perm) and perm["p_value"] < 0.05
+    holds = "yes" if ratio >= 2 and significant else "significant, but not 2x" if significant else "no"
+    rows.append(f"| inter-user FID at least twice the intra-user (two seeds) FID | {div} | {holds} |")
+    wins = f["win_rate_vs_nopref"]
+    ok = [u for u, w in wins.items() if w >= 0.7]
+    low = [f"{u} {w:.2f}" for u, w in wins.items() if w < 0.7]
+    rng = [w for u, w in wins.items() if w >= 0.7] or list(wins.values())
+    rows.append(f"| every user's oracle prefers its own model to the without-preference model in at least 70% | "
+                f"{len(ok)} of {len(wins)} users, {min(rng):.2f} to {max(rng):.2f} (mean "
+                f"{np.mean(list(wins.values())):.2f})" + (f"; {', '.join(low)}" if low else "")
+                + f" | {'yes' if len(ok) == len(wins) else 'no'} |")
+    grades = list(f["survey"].values())
+    lows = [f"{u}" for u, g in f["survey"].items() if g != "Good"]
+    rows.append(f"| survey (Table 2) | {grades.count('Good')} Good, {grades.count('Fair')} Fair, "
+                f"{grades.count('Poor')} Poor" + (f" (not Good: {', '.join(lows)})" if lows else "")
+                + " (paper: 5 / 4 / 1) | |")
+    eff = f.get("query_efficiency") or {}
+    if eff:
+        a, r_ = eff["active"][-1], eff["random"][-1]
+        rows.append(f"| active against random pair selection | H's held-out accuracy after {eff['answers'][-1]} "
+                    f"answers {a:.2f} against {r_:.2f} | {'a' if a > r_ else 'no'} gain in this draw |")
+    return "\n".join(rows)
+
+
+def h_accuracy_line(f: dict) -> str:
+    acc = {u: v for u, v in f["h_accuracy"].items() if v == v}
+    if not acc:
+        return "H's held-out agreement with the true utility: not measured (no oracle users)."
+    lo, hi = min(acc, key=acc.get), max(acc, key=acc.get)
+    return (f"H's held-out agreement with the true utility: {acc[lo]:.2f}-{acc[hi]:.2f} ({lo} {acc[lo]:.2f}, "
+            f"{hi} {acc[hi]:.2f}).")
+
+
+def cost_line(f: dict) -> str:
+    cpu = f.get("cpu_seconds") or {}
+    if not cpu:
+        return "Cost: not recorded in these findings."
+    parts = cpu.get("training_by_part", {})
+    train = training_cpu_seconds(parts)
+    total = train + cpu.get("evaluation", 0.0) + cpu.get("report", 0.0)
+    named = ", ".join(f"{k} {v:,.0f}" for k, v in named_parts(parts))
+    line = (f"Cost: {total:,.0f} CPU-seconds of user time in all (training {train:,.0f}: {named}; evaluation "
+            f"{cpu.get('evaluation', 0.0):,.0f}; report {cpu.get('report', 0.0):,.0f})")
+    mem = (f.get("cost") or {}).get("memory")
+    if mem:
+        line += (f", peak memory {human_bytes(mem['training_worker_peak_bytes'])} per training worker (at most "
+                 f"{human_bytes(mem['training_at_once_bound_bytes'])} for the workers at once)")
+    disk = (f.get("cost") or {}).get("disk")
+    if disk:
+        line += f", {human_bytes(disk['study_folder_bytes'])} on disk ({human_bytes(disk['work_bytes'])} of it `work/`)"
+    wall = f.get("wall_seconds") or {}
+    if "total" in wall:
+        line += (f"; wall time {wall['total'] / 60:.0f} min (training {wall['training'] / 60:.0f} min, evaluation "
+                 f"and report {(wall['evaluation'] + wall['report']) / 60:.1f} min)")
+    return line + "."
+
+
+def readme_text(path: str | Path) -> str:
+    f, by_numeral = load(path)
+    return "\n\n".join([claims_table(f, by_numeral), h_accuracy_line(f), cost_line(f)]) + "\n"
+
+
+def main(argv=None) -> None:
+    ap = Parser(prog="python -m studies.ten_users.readme", description=__doc__.split("\n\n")[0])
+    ap.add_argument("findings", nargs="?", default="runs/ten_users",
+                    help="a study's output folder or its findings.json (default runs/ten_users)")
+    args = ap.parse_args(argv)
+    with one_error_path(ap.prog, args.debug):
+        sys.stdout.write(readme_text(args.findings))
+
+
+if __name__ == "__main__":
+    main()
