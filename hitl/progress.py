@@ -90,12 +90,15 @@ class Record:
     d_fake: float = float("nan")
     alpha: float = 0.0
     time: float = field(default_factory=time.time)
+    # one mark per multiple of the watcher's line interval: {"iteration", "time", "d_fake", "alpha"},
+    # so a watcher that reads less often than the marks come still prints each of them
+    marks: list = field(default_factory=list)
 
 
 class ProgressRecord:
     """``algo.train(on_iteration=record)`` keeps ``path`` current: every ``every`` iterations,
-    at every multiple of ``line_every`` (so a watcher printing a line every ``line_every``
-    iterations sees each of them) and at the last iteration."""
+    at every multiple of ``line_every`` (each also kept as a mark, so a watcher printing a line
+    every ``line_every`` iterations prints each of them) and at the last iteration."""
 
     def __init__(self, path: str | Path, name: str, specs: list[RunSpec], T: int, H: int, S: int, start: int,
                  every: int = 10, line_every: int = 50):
@@ -119,6 +122,8 @@ class ProgressRecord:
         rec.iteration = i + 1
         m = algo.history[-1]
         rec.d_fake, rec.alpha = float(m["d_fake"]), float(m["alpha"])
+        if rec.iteration % self.line_every == 0:
+            rec.marks.append({"iteration": rec.iteration, "time": time.time(), "d_fake": rec.d_fake, "alpha": rec.alpha})
         if rec.iteration % self.every == 0 or rec.iteration % self.line_every == 0 or rec.iteration == rec.T:
             self.write()
 

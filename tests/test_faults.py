@@ -87,7 +87,7 @@ def _answers(out) -> dict:
 def _outcome(out) -> dict:
     """What a finished study reports: findings (without timings), tables, final writing, answers."""
     findings = json.loads((out / "findings.json").read_text())
-    findings.pop("wall_seconds"), findings.pop("cpu_seconds")  # timings: not findings
+    findings.pop("wall_seconds"), findings.pop("cpu_seconds"), findings.pop("cost")  # costs: not findings
     tables = {p.name: p.read_text() for p in sorted(out.glob("*.csv"))}
     writing = {g.name: np.load(g / "result.npz")["images"].tobytes() for g in sorted((out / "work").iterdir())}
     answers = {k: v[:4] for k, v in _answers(out).items()}  # not who-when: source and time are the run's own

@@ -241,3 +241,12 @@ def test_arrows_against_design_md_are_reported_with_their_lines(tmp_path):
     write_tree(root, {"hitl/__init__.py": "from hitl.config import Settings\n", "hitl/config.py": ""})
     assert layer_violations(import_graph(root)) == [
         "oracles/user.py:1: oracles.user imports hitl.feedback, which loads hitl.config"]
+
+
+def test_ci_runs_the_readme_test_command_verbatim():
+    """.ci/run's command is the README's (the Chromium step included), so a person's run and CI's agree."""
+    readme = (ROOT / "README.md").read_text()
+    command = [ln.strip() for ln in (ROOT / ".ci" / "run").read_text().splitlines()
+               if ln.strip() and not ln.startswith("#") and not ln.startswith(("set ", "cd "))]
+    assert len(command) == 1 and f"    {command[0]}\n" in readme
+    assert "apt-get install -y -q chromium" in command[0] and command[0].endswith("python -m pytest")

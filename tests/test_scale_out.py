@@ -94,8 +94,8 @@ def test_an_unfinished_group_resumes_from_what_the_driver_holds(ray_study):
     (g0 / "result.npz").unlink()
     again = run_study(StudyConfig(out=str(out), ray="local", **REDUCED), HITL)
     after = json.loads((g0 / "result.json").read_text())
-    def untimed(result):  # seconds, cpu_seconds, cpu_seconds_by_part: timings, not results
-        return {k: v for k, v in result.items() if "seconds" not in k}
+    def untimed(result):  # seconds, cpu_seconds, cpu_seconds_by_part, peak memory: costs, not results
+        return {k: v for k, v in result.items() if "seconds" not in k and k != "peak_rss_bytes"}
     assert untimed(after) == untimed(before)
     assert after["answers"] and all(n == HITL.queries_per_run for n in after["answers"].values())
     np.testing.assert_array_equal(np.load(g0 / "result.npz")["images"], images)

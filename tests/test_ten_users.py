@@ -120,3 +120,85 @@ def test_the_writer_has_one_owner_and_a_conflicting_pair_is_refused(tmp_path, ca
         main(["--config", str(cfg), "--out", str(tmp_path / "y")])
     assert exc.value.code == 2 and "conflicts with --writer fast" in capsys.readouterr().err
     assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()  # refused before any work
+
+
+CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                  "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+
+
+def chromium(tmp_path, *args: str) -> "subprocess.CompletedProcess":
+    """Headless Chromium from the system's packages, with a fresh profile (the network is closed)."""
+    import shutil
+    import subprocess
+
+    exe = shutil.which("chromium") or shutil.which("chromium-browser")
+    if exe is None:
+        pytest.fail("Chromium is not installed: the README's test command installs it (apt-get install -y chromium)")
+    profile = tmp_path / f"profile{len(list(tmp_path.glob('profile*')))}"
+    return subprocess.run([exe, *CHROMIUM_FLAGS, f"--user-data-dir={profile}", *args], capture_output=True,
+                          text=True, timeout=180, check=True)
+
+
+def test_report_html_renders_in_a_real_browser(reduced, tmp_path):
+    """report.html, self-contained, opened by headless Chromium: a screenshot of the page, and
+    the DOM after its script ran (the sortable headers) with the report's sections in it."""
+    from PIL import Image
+
+    out, f = reduced
+    page = (out / "a" / "report.html").as_uri()
+    shot = tmp_path / "report.png"
+    chromium(tmp_path, "--window-size=1200,3000", f"--screenshot={shot}", page)
+    image = Image.open(shot)
+    assert image.size == (1200, 3000) and shot.stat().st_size > 50_000
+    assert len(image.convert("L").getcolors(1 << 16)) > 50  # drawn: text, tables and figures, not a blank page
+    dom = chromium(tmp_path, "--dump-dom", page).stdout
+    for text in ("Ten-user study", "What the run cost", "Table 3: FID against MNIST", "Divergence of styles",
+                 "Query efficiency", ">Ada<", ">Ben<", ">Eve<", f"{f['divergence_ratio']:.2f}"):
+        assert text in dom, text
+    assert 'title="sort"' in dom  # the page's script ran: its tables sort by a click on a header
+    assert dom.count("data:image/png;base64,") == len(list((out / "a").glob("*.png"))) + len(
+        list((out / "a" / "samples").glob("*.png")))
+
+
+def test_the_readme_tables_are_generated_from_the_findings(reduced, capsys):
+    from studies.ten_users.readme import main
+
+    out, f = reduced
+    main([str(out / "a")])
+    text = capsys.readouterr().out
+    n = f["numerals"]
+    assert f"| {f['nopref_smallest_fid_numerals']} of {n}" in text
+    assert f"ratio {f['divergence_ratio']:.2f}" in text and f"p = {f['permutation']['p_value']:.2g}" in text
+    wins = f["win_rate_vs_nopref"]
+    assert f"(mean {np.mean(list(wins.values())):.2f})" in text
+    total = sum(v for k, v in f["cpu_seconds"]["training_by_part"].items() if not k.startswith("preference: "))
+    total += f["cpu_seconds"]["evaluation"] + f["cpu_seconds"]["report"]
+    assert f"Cost: {total:,.0f} CPU-seconds" in text
+    assert "peak memory" in text and "on disk" in text
+    with pytest.raises(SystemExit) as exc:
+        main([str(out / "nowhere")])
+    assert exc.value.code == 2 and "no such file" in capsys.readouterr().err
+
+
+def test_progress_goes_to_stderr_as_plain_lines_and_changes_no_number(tmp_path, capfd):
+    """Without a terminal: timestamped lines naming the group, its worker and the time left,
+    then the evaluation and report phases; no carriage return, no escape sequence.  The
+    numbers are those of the same study with --quiet."""
+    tiny = dict(users="Ada", numerals="1", seeds="0", samples=16, efficiency_users=0, permutations=10, workers=1,
+                groups=1, progress_every=4)
+    cfg = HitlConfig(T=12, H=5, S=2, K=4, N=16, h_steps=2)
+    shown = run_study(StudyConfig(out=str(tmp_path / "shown"), **tiny), cfg)
+    err = capfd.readouterr().err
+    quiet = run_study(StudyConfig(out=str(tmp_path / "quiet"), quiet=True, **tiny), cfg)
+    assert capfd.readouterr().err == ""
+    costs = ("wall_seconds", "cpu_seconds", "cost")
+    assert json.dumps({k: v for k, v in shown.items() if k not in costs}, sort_keys=True, default=float) == json.dumps(
+        {k: v for k, v in quiet.items() if k not in costs}, sort_keys=True, default=float)
+    assert "\r" not in err and "\x1b" not in err
+    lines = err.splitlines()
+    assert lines and all(__import__("re").match(r"\d{4}-\d\d-\d\d \d\d:\d\d:\d\d ", ln) for ln in lines), lines
+    marks = [ln for ln in lines if "group 1 of 1, worker 1: iteration" in ln]
+    assert [ln.split("iteration ")[1].split(";")[0] for ln in marks] == ["4/12", "8/12", "12/12"], lines
+    assert any("users Ada, without preference; numerals 1; seeds 0" in ln for ln in lines)
+    assert any(ln.split(" ", 2)[2].startswith("evaluation: done in") for ln in lines)
+    assert any(ln.split(" ", 2)[2].startswith("report: done in") for ln in lines)

@@ -164,13 +164,18 @@ class StudyMonitor:
         elif self.mode == "lines":
             self._lines()
 
+    @staticmethod
+    def _cost_text(rec: Record) -> str:
+        early, late = rec.costs.per_iteration(rec.S)
+        if early is None:
+            return "cost per iteration: measuring"
+        return (f"{early:.2f} s per iteration up to H={rec.H}, {late:.2f} s after"
+                + (" (estimated)" if rec.costs.late_done < rec.S else ""))
+
     def _group_text(self, rec: Record) -> str:
         if rec.iteration == rec.start:
             return f"started at iteration {rec.start}"
-        early, late = rec.costs.per_iteration(rec.S)
-        cost = (f"{early:.2f} s per iteration up to H={rec.H}, {late:.2f} s after"
-                + (" (estimated)" if rec.costs.late_done < rec.S else "") if early is not None else "")
-        return ", ".join(x for x in (f"D(fake) {rec.d_fake:.2f}", f"alpha {rec.alpha:.2f}", cost) if x)
+        return f"D(fake) {rec.d_fake:.2f}, alpha {rec.alpha:.2f}, {self._cost_text(rec)}"
 
     def _draw(self) -> None:
         for k, bar in self.bars.items():
@@ -193,18 +198,22 @@ class StudyMonitor:
             rec = self.records[k]
             if rec is None or k in self.already:
                 continue
-            key = (rec.pid, rec.stage, rec.iteration // self.every)  # a line per multiple of `every`
-            if self.printed.get(k) == key:
-                continue
-            self.printed[k] = key
-            if rec.stage == "training" and rec.iteration == rec.start:
-                stamp_line(f"{self._label(k)}: started at iteration {rec.start} of {rec.T}", self.stream)
-                continue
-            what = {"training": f"iteration {rec.iteration}/{rec.T}", "sampling": "trained; writing its samples",
-                    "finished": "finished"}[rec.stage]
+            last_stage, last_mark = self.printed.get(k, (None, -1))
+            if last_stage is None:
+                stamp_line(f"{self._label(k)}: started at iteration {rec.start} of {rec.T}", self.stream, rec.time
+                           if rec.iteration == rec.start else None)
             study = (f"; study {self.done_iterations()}/{self.total} iterations, {self.eta_text()}"
                      if len(self.finished | self.already) < len(self.jobs) else "")
-            stamp_line(f"{self._label(k)}: {what}; {self._group_text(rec)}{study}", self.stream)
+            for mark in rec.marks:  # a line per multiple of `every`, stamped when the worker reached it
+                if mark["iteration"] > last_mark:
+                    stamp_line(f"{self._label(k)}: iteration {mark['iteration']}/{rec.T}; D(fake) "
+                               f"{mark['d_fake']:.2f}, alpha {mark['alpha']:.2f}, {self._cost_text(rec)}{study}",
+                               self.stream, mark["time"])
+                    last_mark = mark["iteration"]
+            if rec.stage != "training" and rec.stage != last_stage:
+                what = {"sampling": "trained; writing its samples", "finished": "finished"}[rec.stage]
+                stamp_line(f"{self._label(k)}: {what}; {self._cost_text(rec)}{study}", self.stream)
+            self.printed[k] = (rec.stage, last_mark)
 
     def close(self) -> None:
         self._stop.set()
