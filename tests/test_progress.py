@@ -243,3 +243,15 @@ def test_on_a_terminal_each_group_has_a_named_bar_under_the_studys_bar(tmp_path)
     assert "study: training 2 groups on 2 workers" in screen and "20/80" in screen and "time left" in screen
     assert "group 1 of 3, worker 1: 2 runs (users Ada, without preference" in screen and "20/40" in screen
     assert "group 2 of 3: 2 runs" in screen  # not started: no worker yet
+
+
+def test_the_learner_alone_names_its_runs_in_plain_lines_without_a_terminal(capsys):
+    from hitl.train import PROGRESS_EVERY
+
+    cfg = HitlConfig(T=PROGRESS_EVERY, H=PROGRESS_EVERY - 2, S=2, K=3, N=8, h_steps=1, seed=5)
+    Algorithm2(ink_run_specs(), {"ink": InkRater()}, cfg, progress=True).train()
+    err = capsys.readouterr().err
+    assert not ESCAPES.search(err)
+    (line,) = err.splitlines()
+    assert re.fullmatch(rf"\d{{4}}-\d\d-\d\d \d\d:\d\d:\d\d Algorithm 2, 1 runs \(users ink; numerals 3; seeds 7\): "
+                        rf"iteration {PROGRESS_EVERY}/{PROGRESS_EVERY}, D\(fake\) \d\.\d\d, alpha \d\.\d\d", line)
