@@ -1,4 +1,4 @@
-"""Real Chinese strokes from KanjiVG: path parsing, the six types, samples, the loop camera."""
+"""Real Chinese strokes from KanjiVG: path parsing, the seven types, samples, the loop camera."""
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -9,7 +9,8 @@ from sim.strokes.dataset import load_strokes, normalise_centreline
 from sim.strokes.kanjivg import available, iter_svg_strokes, kanjivg_dir
 from sim.strokes.loop_camera import LoopCamera
 from sim.strokes.svg import KanjiVGError, arc_length, parse_path, resample
-from sim.strokes.types import STROKE_NAMES, STROKE_TYPES, StrokeTypeError, resolve_types, stroke_type
+from sim.strokes.types import (PAPER_001_TYPES, PAPER_002_TYPES, STROKE_NAMES, STROKE_TYPES, StrokeTypeError,
+                               resolve_types, stroke_type)
 from sim.fast_writer import FastWriter
 
 
@@ -74,14 +75,16 @@ def test_a_real_kanjivg_file_parses_in_stroke_order():
     np.testing.assert_allclose(strokes[0].polyline[0], [45.5, 13.25])  # its "M45.5,13.25"
 
 
-# ------------------------------------------------------------------ the six types
+# ------------------------------------------------------------------ the seven types
 
 
-def test_six_types_have_at_least_500_distinct_strokes_each():
+def test_both_papers_types_have_enough_distinct_strokes_each():
     counts = {n: available(n) for n in STROKE_NAMES}
     assert set(counts) == {"horizontal", "short_left_falling", "horizontal_left_falling", "right_falling",
-                           "long_left_falling", "vertical_turn_right_hook"}
-    assert min(counts.values()) >= 500, counts
+                           "long_left_falling", "vertical_turn_right_hook", "horizontal_hook"}
+    assert min(counts.values()) >= 800, counts  # the studies' per_type
+    assert set(PAPER_001_TYPES) | set(PAPER_002_TYPES) == set(STROKE_NAMES)
+    assert "horizontal_hook" in PAPER_002_TYPES and "horizontal_hook" not in PAPER_001_TYPES
 
 
 def test_type_mapping_names_kanjivg_types():
@@ -89,12 +92,13 @@ def test_type_mapping_names_kanjivg_types():
     assert STROKE_TYPES["right_falling"].kvg_types == ("㇏",)
     assert STROKE_TYPES["horizontal_left_falling"].kvg_types == ("㇇",)
     assert STROKE_TYPES["vertical_turn_right_hook"].kvg_types == ("㇟",)
+    assert STROKE_TYPES["horizontal_hook"].kvg_types == ("㇖", "㇖a", "㇖b")
     short, long_ = STROKE_TYPES["short_left_falling"], STROKE_TYPES["long_left_falling"]
     assert short.kvg_types == long_.kvg_types == ("㇒",)
     assert short.length[1] <= long_.length[0]  # disjoint lengths: no stroke is both
 
 
-@pytest.mark.parametrize("bad", ["vertical", "Horizontal hook", "", "left_falling"])
+@pytest.mark.parametrize("bad", ["vertical", "vertical hook", "", "left_falling"])
 def test_bad_stroke_type_names_list_the_valid_ones(bad):
     with pytest.raises(StrokeTypeError) as err:
         stroke_type(bad)
@@ -109,6 +113,7 @@ def test_stroke_names_are_forgiving_about_spelling():
     assert stroke_type("Vertical, turn-right and hook").name == "vertical_turn_right_hook"
     assert stroke_type("horizontal and left-falling").name == "horizontal_left_falling"
     assert resolve_types("right-falling, horizontal,right_falling") == ("right_falling", "horizontal")
+    assert stroke_type("Horizontal hook").name == "horizontal_hook"  # paper 002's type
 
 
 def test_asking_for_more_strokes_than_exist_is_refused():
@@ -120,8 +125,8 @@ def test_asking_for_more_strokes_than_exist_is_refused():
 
 
 def test_samples_are_images_of_the_brushed_centreline(strokes):
-    assert strokes.images.shape == (6 * 500, 1, 28, 28)
-    assert np.bincount(strokes.labels).tolist() == [500] * 6
+    assert strokes.images.shape == (7 * 500, 1, 28, 28)
+    assert np.bincount(strokes.labels).tolist() == [500] * 7
     assert strokes.images.min() >= 0 and strokes.images.max() == pytest.approx(1.0)
     assert (strokes.images.reshape(len(strokes), -1).max(1) > 0.99).all()  # none empty
     # W(.): centre of mass at pixel (14, 14), as MNIST
@@ -158,6 +163,7 @@ def test_writing_directions_are_the_human_ones(strokes):
         assert frac(lf, lambda a, b, d: (b[:, 0] < a[:, 0]) & (b[:, 1] > a[:, 1])) > 0.95
     assert frac("vertical_turn_right_hook", lambda a, b, d: d[:, 1] > 0.7) > 0.95  # starts downwards
     assert frac("horizontal_left_falling", lambda a, b, d: d[:, 0] > 0.7) > 0.95  # starts rightwards
+    assert frac("horizontal_hook", lambda a, b, d: (d[:, 0] > 0.7) & (b[:, 1] > a[:, 1])) > 0.95  # right, then down
     np.testing.assert_allclose(np.linalg.norm(strokes.start_directions, axis=1), 1.0, atol=1e-5)
 
 
@@ -185,7 +191,7 @@ def test_a_types_strokes_do_not_depend_on_the_other_types_asked_for():
 
 def test_split_is_stratified_and_disjoint(strokes):
     tr, te = strokes.split(0.25, seed=0)
-    assert np.bincount(te.labels).tolist() == [125] * 6
+    assert np.bincount(te.labels).tolist() == [125] * 7
     assert not set(tr.sources) & set(te.sources)
 
 

@@ -9,13 +9,14 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from hitl.strokes.adversarial import advantage
+from hitl.strokes.adversarial import Written, advantage
 from hitl.strokes.gan import GanHyper, StrokeDiscriminator, StrokeGAN, StrokeGenerator, positions_to_xy, \
     widths_to_pressure
 from sim.fast_writer import FastWriter
 from studies.strokes import cli as strokes_cli
 from studies.strokes import gan as study
 from studies.strokes.bench import prepare
+from sim.strokes.types import PAPER_001_TYPES
 from studies.strokes.config import load_config
 
 
@@ -78,11 +79,11 @@ def test_policy_gradient_raises_the_probability_of_rewarded_strokes(baseline):
     gan = StrokeGAN(_write(), GanHyper(lr_g=1e-3, baseline=baseline), seed=1)
     last = {}  # the reward sees the sampled trajectory, not the image
 
-    def images(traj):
+    def write_strokes(traj):
         last["traj"] = traj
-        return torch.zeros(len(traj), 1, 28, 28)
+        return Written(traj, np.zeros((len(traj), 1, 28, 28), np.float32), traj)
 
-    gan.images = images
+    gan.write_strokes = write_strokes
     gan.reward = lambda imgs: torch.as_tensor((last["traj"][:, 0, 0] < 14).astype(np.float32))
     gen = torch.Generator().manual_seed(5)
     before = (gan.sample(1000, gen=gen).trajectory[:, 0, 0] < 14).mean()
@@ -113,7 +114,7 @@ def test_bad_stroke_type_in_the_study_config_lists_valid_names(tmp_path):
     with pytest.raises(study.ConfigError) as err:
         study.StrokesGanConfig(types="dot")
     for name in ("horizontal", "short_left_falling", "horizontal_left_falling", "right_falling",
-                 "long_left_falling", "vertical_turn_right_hook"):
+                 "long_left_falling", "vertical_turn_right_hook", "horizontal_hook"):
         assert name in str(err.value)
 
 
@@ -127,20 +128,24 @@ def test_config_file_and_command_line_override_defaults(tmp_path):
     assert cfg.epoch_scale == 0.5 and cfg.lr_g == 0.002 and cfg.type_list == ("horizontal",)
     assert cfg.epochs_for("horizontal") == 2500  # half the paper's 5,000 (section III-B)
     default = study.StrokesGanConfig()
+    assert default.type_list == PAPER_001_TYPES  # paper 001's six strokes
     assert [default.epochs_for(n) for n in default.type_list] == [800, 800, 1450, 1400, 800, 1800]
     assert study.StrokesGanConfig(epochs=7).epochs_for("right_falling") == 7
+    assert len(study.StrokesGanConfig(types="all").type_list) == 7
 
 
 def test_same_seed_same_numbers(bench):
-    cfg = study.StrokesGanConfig(types="right_falling", epochs=6, checkpoints=2, n_eval=40, progress=False)
+    kw = dict(types="right_falling", epochs=6, checkpoints=2, n_eval=40, progress=False, minibatch_kernels=4,
+              diversity=0.5, direction=0.5, ema=0.9, select="validation")  # every lever on
+    cfg = study.StrokesGanConfig(**kw)
     a = study.train_type(cfg, bench, "right_falling", _write())
     b = study.train_type(cfg, bench, "right_falling", _write())
     assert a["history"] == b["history"]
     assert [c["fid"] for c in a["checkpoints"]] == [c["fid"] for c in b["checkpoints"]]
+    assert a["chosen"] == b["chosen"]
     np.testing.assert_array_equal(a["final"].images, b["final"].images)
-    np.testing.assert_array_equal(a["final"].points, b["final"].points)
-    c = study.train_type(study.StrokesGanConfig(types="right_falling", epochs=6, checkpoints=2, n_eval=40, seed=1,
-                                                progress=False), bench, "right_falling", _write())
+    np.testing.assert_array_equal(a["kept"].points, b["kept"].points)
+    c = study.train_type(study.StrokesGanConfig(**{**kw, "seed": 1}), bench, "right_falling", _write())
     assert c["history"]["d_loss"] != a["history"]["d_loss"]
 
 
@@ -150,7 +155,7 @@ def test_training_writes_strokes_of_the_target_type_and_fid_falls(bench, name):
     cfg = study.StrokesGanConfig(types=name, epochs=250, lr_g=1e-3, checkpoints=2, n_eval=100, progress=False)
     r = study.train_type(cfg, bench, name, _write())
     first, last = r["checkpoints"][0], r["checkpoints"][-1]
-    assert first["iteration"] == 0 and last["iteration"] == 250
+    assert first["iteration"] == 0 and last["iteration"] == 250 and last["generator"] == "G"
     assert first["accuracy"] < 0.35  # untrained: a random zigzag is no stroke type in particular
     assert last["accuracy"] > 0.7  # chance is 1/6
     # final / untrained FID over seeds 0-3: horizontal 0.01-0.08, the hook 0.19-0.54 (it collapses
@@ -162,11 +167,18 @@ def test_training_writes_strokes_of_the_target_type_and_fid_falls(bench, name):
 def test_study_runs_end_to_end_and_writes_its_report(bench, tmp_path, monkeypatch):
     monkeypatch.setattr(strokes_cli, "prepare", lambda *a, **k: bench)  # start_study reuses the bench
     cfg = study.StrokesGanConfig(types="horizontal,right_falling", epochs=8, checkpoints=2, n_eval=30,
-                                 out=str(tmp_path), progress=False)
+                                 out=str(tmp_path), progress=False, ema=0.9, select="validation")
     f = study.run_study(cfg)
     for name in ("report.md", "summary.csv", "checkpoints.csv", "history.csv", "stages.png", "discriminator.png",
                  "final_samples.png", "fid.png", "findings.json", "config.json"):
         assert (tmp_path / name).stat().st_size > 0, name
     assert [s["stroke_type"] for s in f["summary"]] == ["horizontal", "right_falling"]
-    assert json.loads((tmp_path / "findings.json").read_text())["summary"][0]["epochs"] == 8
+    found = json.loads((tmp_path / "findings.json").read_text())
+    s = found["summary"][0]
+    assert s["epochs"] == 8 and s["chosen_generator"] in ("G", "EMA") and 0 <= s["chosen_epoch"] <= 8
+    for key in ("variety", "distinct_of_64", "thickness_ratio", "thickness_r", "direction", "entropy_given_z"):
+        assert key in s, key
+    assert set(found["goals"]["horizontal"]) == {"fid_over_floor", "variety"}
+    assert {"G_last", "EMA_best_val", "kept"} <= set(found["selection"][0])
+    assert found["cpu_seconds"] > 0
     assert "KanjiVG" in (tmp_path / "report.md").read_text()

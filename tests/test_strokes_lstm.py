@@ -11,7 +11,7 @@ from hitl.strokes.lstm import CnnDiscriminator, LstmHyper, StrokeLSTMGAN, gaussi
 from sim.strokes.loop_camera import LoopCamera
 from studies.strokes import cli as strokes_cli
 from studies.strokes import lstm as study
-from studies.strokes.bench import direction_fraction, human_direction, prepare
+from studies.strokes.bench import prepare
 from studies.strokes.training import make_robot
 
 
@@ -108,13 +108,21 @@ def test_default_loops_are_two_for_simple_and_five_for_complex_strokes():
     loops = study.parse_loops(study.DEFAULT_LOOPS)
     assert {n for n, k in loops.items() if k == 2} == {"horizontal", "short_left_falling", "right_falling"}
     assert {n for n, k in loops.items() if k == 5} == {"horizontal_left_falling", "long_left_falling",
-                                                       "vertical_turn_right_hook"}
+                                                       "vertical_turn_right_hook", "horizontal_hook"}
 
 
 def test_the_study_runs_as_a_module():
     out = subprocess.run([sys.executable, "-m", "studies.strokes.lstm", "--help"], capture_output=True, text=True,
                          check=True).stdout
     assert "python -m studies.strokes.lstm" in out and "--loop_view" in out
+
+
+def test_the_default_types_are_paper_002s():
+    cfg = study.StrokesLstmConfig()
+    assert cfg.type_list == ("horizontal", "short_left_falling", "right_falling", "vertical_turn_right_hook",
+                             "horizontal_hook")  # section 3.1, in its order
+    assert cfg.loop_map["horizontal_hook"] == 5
+    assert study.StrokesLstmConfig(types="horizontal hook").type_list == ("horizontal_hook",)
 
 
 def test_bad_stroke_type_names_list_the_valid_ones():
@@ -124,7 +132,7 @@ def test_bad_stroke_type_names_list_the_valid_ones():
         study.parse_loops(study.DEFAULT_LOOPS + ",dot:3")
     for e in (err, err2):
         for name in ("horizontal", "short_left_falling", "horizontal_left_falling", "right_falling",
-                     "long_left_falling", "vertical_turn_right_hook"):
+                     "long_left_falling", "vertical_turn_right_hook", "horizontal_hook"):
             assert name in str(e.value)
     with pytest.raises(study.ConfigError, match="lacks"):
         study.parse_loops("horizontal:2")
@@ -132,26 +140,18 @@ def test_bad_stroke_type_names_list_the_valid_ones():
         study.main(["--types", "vertical hook"])
 
 
-def test_human_direction_of_real_strokes_and_their_reversals(bench):
-    for name in bench.data.names:
-        s = bench.test.of(name)
-        way = s.centrelines[:, ::7]  # 5 waypoints along each human stroke, in writing order
-        pts = np.concatenate([way, np.full(way.shape[:2] + (1,), 2.0, np.float32)], -1)
-        assert direction_fraction(pts, bench.human_starts[name]) > 0.95, name
-        assert direction_fraction(pts[:, ::-1], bench.human_starts[name]) < 0.05, name
-    ok, valid = human_direction(np.array([[[5, 5, 0], [9, 9, 2]], [[5, 5, 1], [5, 5, 1]]], np.float32),
-                                np.zeros(2))
-    assert not valid.any()  # one pen-down point; two points in the same place: no direction
-
-
 def test_same_seed_same_numbers(bench):
-    cfg = study.StrokesLstmConfig(types="horizontal", epochs=5, checkpoints=2, n_eval=40, progress=False)
+    cfg = study.StrokesLstmConfig(types="horizontal", epochs=5, checkpoints=2, n_eval=40, progress=False,
+                                  minibatch_kernels=4, diversity=0.5, direction=0.5, ema=0.9, step_noise=4,
+                                  select="validation")  # every lever on
     robot = make_robot("fast")
     a = study.train_type(cfg, bench, "horizontal", robot)
     b = study.train_type(cfg, bench, "horizontal", robot)
     assert a["history"] == b["history"]
     assert [c["fid"] for c in a["checkpoints"]] == [c["fid"] for c in b["checkpoints"]]
+    assert a["chosen"] == b["chosen"]
     np.testing.assert_array_equal(a["final"].points, b["final"].points)
+    np.testing.assert_array_equal(a["kept"].points, b["kept"].points)
 
 
 @pytest.mark.parametrize("name, k", [("horizontal", 2), ("vertical_turn_right_hook", 5)])
@@ -162,6 +162,7 @@ def test_training_writes_strokes_of_the_target_type_and_fid_falls(bench, name, k
     assert cfg.loop_map[name] == k
     r = study.train_type(cfg, bench, name, make_robot("fast"))
     first, last = r["checkpoints"][0], r["checkpoints"][-1]
+    assert last["generator"] == "G"
     assert first["accuracy"] < 0.35
     assert last["accuracy"] > 0.7  # chance is 1/6
     assert last["fid"] < 0.5 * first["fid"]
@@ -190,6 +191,8 @@ def test_study_runs_end_to_end_and_writes_its_report(bench, tmp_path, monkeypatc
     for name in ("report.md", "summary.csv", "checkpoints.csv", "history.csv", "loops.png", "stages.png",
                  "discriminator.png", "final_samples.png", "fid.png", "findings.json"):
         assert (tmp_path / name).stat().st_size > 0, name
-    s = json.loads((tmp_path / "findings.json").read_text())["summary"]
+    found = json.loads((tmp_path / "findings.json").read_text())
+    s = found["summary"]
     assert [r["loops_k"] for r in s] == [2, 5]
-    assert all(0.0 <= r["human_direction_final"] <= 1.0 for r in s)
+    assert all(0.0 <= r["direction"] <= 1.0 for r in s)
+    assert set(found["goals"]["long_left_falling"]) == {"fid_over_floor", "variety", "direction"}

@@ -15,12 +15,31 @@ discriminator D that tells written strokes from real ones, and the two steps of 
 * d-step (001 eq. 6, 002 eq. 12 as intended): ``-E[log D(x)] - E[log(1 - D(written))]`` from
   logits (the stable form), on as many freshly written strokes as real images.
 
+Ours, not in the papers, each off by default in :class:`AdversarialHyper` (the studies decide
+their own defaults from measurements, see the README):
+
+* ``minibatch_kernels``: minibatch discrimination in D (Salimans et al. 2016, section 3.2,
+  :class:`MinibatchDiscrimination`): D sees how close each stroke is to the others of its batch,
+  so a batch of near copies is told from a batch of real strokes, and each copy's reward drops;
+* ``diversity``: the numeral learner's entropy reward (``hitl.losses.knn_entropy_reward``, a
+  k-nearest-neighbour estimate of the entropy of the batch's writing) added to D's;
+* ``direction``: a reward for landing the brush at the end where people start the stroke
+  (:func:`start_reward`), which D, seeing only the finished image, cannot give;
+* ``ema``: an exponential moving average of G's weights (Yazici et al. 2019), an evaluation-time
+  generator that does not take part in training.
+
+With any of the extra rewards, D's reward and each extra reward are standardised within the
+batch and summed with their weights (as the numeral learner mixes its rewards); the baseline
+then applies to the sum.
+
 A learner subclasses :class:`AdversarialLearner` and supplies G, D, ``g_step`` (its rollout,
-then :meth:`~AdversarialLearner.reinforce_loss` and :meth:`~AdversarialLearner.ascend`),
-``fakes`` (images of fresh strokes for the d-step) and ``generate`` (a :class:`Written` batch).
+then :meth:`~AdversarialLearner.rewards`, :meth:`~AdversarialLearner.reinforce_loss` and
+:meth:`~AdversarialLearner.ascend`), ``fakes`` (images of fresh strokes for the d-step) and
+``generate`` (a :class:`Written` batch from G or its average).
 """
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 from typing import Callable
 
@@ -29,23 +48,39 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from hitl.losses import knn_entropy_reward
 from sim.seeding import torch_generator
+from sim.strokes.dataset import normalise_centreline
+from sim.trajectory import clip_to_bounds
 
 BASELINES = ("none", "mean", "normalised")
 
 
 @dataclass
 class AdversarialHyper:
-    """What both learners' settings hold: the batch and the baseline (subclasses add their
-    paper's sizes and learning rates ``lr_g``, ``lr_d``)."""
+    """What both learners' settings hold: the batch, the baseline and the levers against mode
+    collapse (subclasses add their paper's sizes and learning rates ``lr_g``, ``lr_d``).  Every
+    lever's default is the papers' algorithm."""
 
     batch: int = 64  # strokes per g-step; fake images per d-step equal the real ones
     baseline: str = "normalised"
+    minibatch_kernels: int = 0  # B of minibatch discrimination in D; 0 = the papers' D
+    minibatch_dims: int = 5  # C, the dimension of each kernel's projection
+    diversity: float = 0.0  # beta of the kNN entropy reward; 0 = D's reward only
+    diversity_k: int = 3  # its k-th nearest neighbour
+    direction: float = 0.0  # weight of the start reward; 0 = D's reward only
+    ema: float = 0.0  # decay of the moving average of G's weights; 0 = no average
 
     def __post_init__(self):
         if self.baseline not in BASELINES:
             raise ValueError(f"unknown baseline {self.baseline!r}; choose one of {', '.join(BASELINES)}")
-        self.check_positive("batch")
+        self.check_positive("batch", "minibatch_dims", "diversity_k")
+        if self.minibatch_kernels < 0 or self.diversity < 0 or self.direction < 0:
+            raise ValueError("minibatch_kernels, diversity and direction must be >= 0")
+        if not 0.0 <= self.ema < 1.0:
+            raise ValueError(f"ema must lie in [0, 1); got {self.ema}")
+        if self.diversity and not 1 <= self.diversity_k < self.batch:
+            raise ValueError(f"diversity_k must lie in 1..batch-1; got {self.diversity_k}")
 
     def check_positive(self, *names: str) -> None:
         for name in names:
@@ -59,15 +94,74 @@ def advantage(rewards: torch.Tensor, baseline: str) -> torch.Tensor:
         return rewards
     if baseline == "mean":
         return rewards - rewards.mean()
-    return (rewards - rewards.mean()) / (rewards.std() + 1e-6)
+    return standardise(rewards)
+
+
+def standardise(r: torch.Tensor) -> torch.Tensor:
+    """z-score within the batch; a constant batch becomes 0."""
+    return (r - r.mean()) / (r.std() + 1e-6)
+
+
+class MinibatchDiscrimination(nn.Module):
+    """Minibatch discrimination (Salimans et al. 2016, section 3.2, their eqs. without number).
+
+    D's features ``f(x_i)`` (``A``-d) are projected by a learned tensor ``T`` to ``M_i`` (``B x C``);
+    ``c_b(x_i, x_j) = exp(-||M_{i,b} - M_{j,b}||_1)`` and ``o(x_i)_b = sum_{j != i} c_b(x_i, x_j)``
+    are appended to the features.  A stroke with near copies in its batch gets large ``o``; a
+    batch is always all real or all written (the d-step scores them apart)."""
+
+    def __init__(self, in_features: int, kernels: int, dims: int):
+        super().__init__()
+        self.kernels, self.dims = kernels, dims
+        self.T = nn.Parameter(torch.randn(in_features, kernels * dims) * 0.1)
+
+    @property
+    def out_features(self) -> int:
+        return self.kernels
+
+    def forward(self, f: torch.Tensor) -> torch.Tensor:
+        m = (f @ self.T).view(-1, self.kernels, self.dims)
+        l1 = (m[:, None] - m[None]).abs().sum(-1)  # [n, n, B]
+        return torch.cat([f, torch.exp(-l1).sum(1) - 1.0], 1)  # minus c_b(x_i, x_i) = 1
+
+
+def with_minibatch(features: int, kernels: int, dims: int) -> tuple[nn.Module, int]:
+    """The layer between D's features and its output: minibatch discrimination when ``kernels``
+    (and the width it hands on), else nothing."""
+    if kernels < 1:
+        return nn.Identity(), features
+    layer = MinibatchDiscrimination(features, kernels, dims)
+    return layer, features + layer.out_features
+
+
+def start_reward(points: np.ndarray, human_start: np.ndarray) -> torch.Tensor:
+    """1 for a stroke whose first pen-down point lies nearer the type's mean human start point
+    than its last one does, else 0 (also for a stroke with no direction).
+
+    ``points [B, n, 3]`` are the waypoints given to the robot; their pen-down points (pressure
+    > 0 after clipping) are normalised into the real centrelines' frame
+    (:func:`sim.strokes.dataset.normalise_centreline`), where ``human_start`` (2,) lives.  This is
+    how "in accordance with human writing habits" (paper 002 section 3.2) reads for a stroke seen
+    from its two ends; the studies measure direction along the whole stroke instead."""
+    pts = clip_to_bounds(np.asarray(points, np.float32))
+    out = np.zeros(len(pts), np.float32)
+    for b, p in enumerate(pts):
+        down = p[p[:, 2] > 0, :2]
+        if len(down) < 2 or np.ptp(down, axis=0).max() < 1e-6:
+            continue
+        q = normalise_centreline(down[None])[0]
+        out[b] = float(np.linalg.norm(q[0] - human_start) < np.linalg.norm(q[-1] - human_start))
+    return torch.as_tensor(out)
 
 
 @dataclass
 class Written:
-    """A batch of strokes the robot wrote: the points it was given and the W(.) images."""
+    """A batch of strokes the robot wrote: the points it was given, the W(.) images and the
+    traced tip paths."""
 
     points: np.ndarray  # [B, n, 3] (x, y, pressure) in paper units, as given to the robot
     images: np.ndarray  # [B, 1, 28, 28] W(.) of each stroke: what D and the judge see
+    tip_paths: np.ndarray  # [B, M, 3] the traced pen tip (x, y, e), e > 0 on the board
 
 
 class AdversarialLearner:
@@ -75,19 +169,25 @@ class AdversarialLearner:
 
     The seed fixes G's and D's initial weights (``torch.manual_seed``) and the learner's own
     random stream ``gen`` (:func:`sim.seeding.torch_generator` of the seed and ``"training"``)
-    that every training draw takes its numbers from."""
+    that every training draw takes its numbers from.  ``make_d(layer, width)`` builds D with
+    ``layer`` (minibatch discrimination or nothing, :func:`with_minibatch`) between its features
+    and its output.  ``human_start``: the type's mean human start point, for the start reward."""
 
-    def __init__(self, write, hp, seed: int, make_g: Callable[[], nn.Module], make_d: Callable[[], nn.Module],
-                 fused: bool = False):
+    def __init__(self, write, hp, seed: int, make_g: Callable[[], nn.Module], make_d: Callable[..., nn.Module],
+                 fused: bool = False, human_start=None):
         self.hp = hp
         self.write = write
         torch.manual_seed(seed)
         self.gen = torch_generator(seed, "training")
         self.G = make_g()
-        self.D = make_d()
+        self.D = make_d(hp.minibatch_kernels, hp.minibatch_dims)
         kw = {"fused": True} if fused else {}  # fused: one kernel over all of G's parameters
         self.opt_g = torch.optim.Adam(self.G.parameters(), lr=hp.lr_g, **kw)
         self.opt_d = torch.optim.Adam(self.D.parameters(), lr=hp.lr_d, betas=(0.5, 0.999), **kw)
+        self.G_ema = copy.deepcopy(self.G).requires_grad_(False) if hp.ema > 0 else None
+        if hp.direction and human_start is None:
+            raise ValueError("the start reward (direction > 0) needs the type's human_start")
+        self.human_start = None if human_start is None else np.asarray(human_start, np.float32)
 
     # ---------------------------------------------------------------- what a learner supplies
 
@@ -95,8 +195,8 @@ class AdversarialLearner:
         """Images ``[n, 1, 28, 28]`` of ``n`` freshly written strokes (the d-step's fakes)."""
         raise NotImplementedError
 
-    def generate(self, n: int, gen: torch.Generator | None = None) -> Written:
-        """``n`` strokes from the current G (``gen``: evaluation's own random numbers)."""
+    def generate(self, n: int, gen: torch.Generator | None = None, net: nn.Module | None = None) -> Written:
+        """``n`` strokes from ``net`` (default the current G; ``gen``: evaluation's own random numbers)."""
         raise NotImplementedError
 
     def g_step(self) -> dict:
@@ -104,21 +204,49 @@ class AdversarialLearner:
 
     # ---------------------------------------------------------------- shared
 
+    def generators(self) -> dict[str, nn.Module]:
+        """The generators an evaluation can pick from: ``"G"`` and, with ``ema``, its average ``"EMA"``."""
+        return {"G": self.G} if self.G_ema is None else {"G": self.G, "EMA": self.G_ema}
+
     @torch.no_grad()
     def reward(self, images) -> torch.Tensor:
-        """D's output on written strokes' images, in (0, 1): the reward."""
+        """D's output on written strokes' images, in (0, 1): the papers' reward."""
         return torch.sigmoid(self.D(torch.as_tensor(images)))
+
+    def rewards(self, written: Written) -> tuple[torch.Tensor, torch.Tensor]:
+        """(the reward G ascends, D's reward): D's alone, or with the extra rewards of the
+        module docstring, each standardised within the batch and weighted."""
+        r_d = self.reward(written.images)
+        if not (self.hp.diversity or self.hp.direction):
+            return r_d, r_d
+        total = standardise(r_d)
+        if self.hp.diversity:
+            ent = knn_entropy_reward(torch.as_tensor(written.images)[None], self.hp.diversity_k)[0]
+            total = total + self.hp.diversity * standardise(ent)
+        if self.hp.direction:
+            total = total + self.hp.direction * standardise(start_reward(written.points, self.human_start))
+        return total, r_d
 
     def reinforce_loss(self, rewards: torch.Tensor, log_prob: torch.Tensor) -> torch.Tensor:
         """Minus the papers' policy-gradient objective: ``-mean(log_prob * advantage)``."""
         return -(log_prob * advantage(rewards, self.hp.baseline)).mean()
 
-    def ascend(self, loss: torch.Tensor, rewards: torch.Tensor) -> dict:
-        """One optimiser step of G on ``loss``; the g-step's numbers."""
+    def ascend(self, loss: torch.Tensor, r_d: torch.Tensor) -> dict:
+        """One optimiser step of G on ``loss`` (then the moving average, if any); the g-step's
+        numbers (``reward``: D's mean output on the batch)."""
         self.opt_g.zero_grad()
         loss.backward()
         self.opt_g.step()
-        return {"reward": float(rewards.mean()), "g_loss": float(loss.detach())}
+        if self.G_ema is not None:
+            self.average()
+        return {"reward": float(r_d.mean()), "g_loss": float(loss.detach())}
+
+    @torch.no_grad()
+    def average(self) -> None:
+        """``theta_EMA <- ema theta_EMA + (1 - ema) theta`` over G's parameters and buffers."""
+        avg = list(self.G_ema.parameters()) + [b for b in self.G_ema.buffers() if b.is_floating_point()]
+        cur = list(self.G.parameters()) + [b for b in self.G.buffers() if b.is_floating_point()]
+        torch._foreach_lerp_(avg, cur, 1.0 - self.hp.ema)
 
     def d_loss(self, real: torch.Tensor, fake: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """``-E[log D(x)] - E[log(1 - D(fake))]`` from logits; D's mean output on both."""

@@ -15,7 +15,9 @@
   i-th point (its sampled position and its sampled width).  Eq. 7 is written as a loss without
   its sign; minimising it would *lower* the reward, so the loss here is its negative, as
   eqs. 8-10 (gradient ascent on J) intend.  ``baseline="none"`` is eq. 9 literally; the other
-  baselines and the d-step are :mod:`hitl.strokes.adversarial`'s, shared with paper 002.
+  baselines, the d-step and the levers against mode collapse (minibatch discrimination, the
+  entropy reward, the start reward, the moving average of G) are
+  :mod:`hitl.strokes.adversarial`'s, shared with paper 002.
 
 The learner sees the robot only through ``write``: trajectories ``[B, T_N, 3]`` in, a
 :class:`~sim.writer.WriteResult` out (any :class:`sim.writer.Writer`'s ``write``), whose images
@@ -30,7 +32,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from hitl.strokes.adversarial import AdversarialHyper, AdversarialLearner, Written
+from hitl.strokes.adversarial import AdversarialHyper, AdversarialLearner, Written, with_minibatch
 from sim.seeding import torch_generator
 from sim.trajectory import P_MAX
 
@@ -47,7 +49,7 @@ class GanHyper(AdversarialHyper):
     d_hidden: int = 128  # D: 784-128-1 (section II-B)
     lr_g: float = 5e-4  # Adam (section II-D names Adam and RMSprop)
     lr_d: float = 2e-4
-    entropy_bonus: float = 0.0  # 0 = the paper's objective
+    entropy_bonus: float = 0.0  # weight of the policy's softmax entropy given z in the loss; 0 = the paper
 
     def __post_init__(self):
         super().__post_init__()
@@ -76,15 +78,18 @@ class StrokeGenerator(nn.Module):
 
 
 class StrokeDiscriminator(nn.Module):
-    """D: MLP 784-128-1 (section II-B); returns the logit, ``sigmoid`` of it is D(x)."""
+    """D: MLP 784-128-1 (section II-B); returns the logit, ``sigmoid`` of it is D(x).  With
+    ``minibatch_kernels`` the hidden layer's 128 features are joined by minibatch
+    discrimination's (:class:`~hitl.strokes.adversarial.MinibatchDiscrimination`)."""
 
-    def __init__(self, hidden: int = 128):
+    def __init__(self, hidden: int = 128, minibatch_kernels: int = 0, minibatch_dims: int = 5):
         super().__init__()
         self.fc1 = nn.Linear(784, hidden)
-        self.fc2 = nn.Linear(hidden, 1)
+        self.minibatch, width = with_minibatch(hidden, minibatch_kernels, minibatch_dims)
+        self.fc2 = nn.Linear(width, 1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.fc2(F.leaky_relu(self.fc1(x.flatten(1)), 0.2)).squeeze(-1)
+        return self.fc2(self.minibatch(F.leaky_relu(self.fc1(x.flatten(1)), 0.2))).squeeze(-1)
 
 
 def positions_to_xy(idx: torch.Tensor) -> torch.Tensor:
@@ -115,22 +120,25 @@ class Sample:
 class StrokeGAN(AdversarialLearner):
     """G, D and their optimisers for one stroke type; ``write`` is the robot plus W(.)."""
 
-    def __init__(self, write, hp: GanHyper | None = None, seed: int = 0):
+    def __init__(self, write, hp: GanHyper | None = None, seed: int = 0, human_start=None):
         hp = hp or GanHyper()
         # fused Adam: one kernel over G's 2.6 M parameters (about 5x the default on CPU)
-        super().__init__(write, hp, seed, lambda: StrokeGenerator(hp), lambda: StrokeDiscriminator(hp.d_hidden),
-                         fused=True)
+        super().__init__(write, hp, seed, lambda: StrokeGenerator(hp),
+                         lambda kernels, dims: StrokeDiscriminator(hp.d_hidden, kernels, dims), fused=True,
+                         human_start=human_start)
 
     def noise(self, n: int, gen: torch.Generator | None = None) -> torch.Tensor:
         """Z uniform in [-1, 1] (section III)."""
         return torch.rand(n, self.hp.Z, generator=gen or self.gen) * 2 - 1
 
-    def _draw(self, z: torch.Tensor, gen: torch.Generator | None = None) -> tuple[Sample, torch.Tensor, torch.Tensor]:
+    def _draw(self, z: torch.Tensor, gen: torch.Generator | None = None,
+              net: nn.Module | None = None) -> tuple[Sample, torch.Tensor, torch.Tensor]:
         """Algorithm 1 lines 4-11: G's softmaxes (eqs. 2, 3) and a position and a width drawn
         from them for each point (inverse-CDF sampling with this learner's generator, or
-        ``gen``: evaluation draws its own numbers and leaves training's stream alone)."""
+        ``gen``: evaluation draws its own numbers and leaves training's stream alone).  ``net``:
+        another generator of the same shape (G's moving average)."""
         gen = gen or self.gen
-        pos_logits, wid_logits = self.G(z)
+        pos_logits, wid_logits = (net or self.G)(z)
         pos = sample_categorical(pos_logits.detach(), gen)
         wid = sample_categorical(wid_logits.detach(), gen)
         xy = positions_to_xy(pos)
@@ -139,9 +147,10 @@ class StrokeGAN(AdversarialLearner):
         return Sample(z, pos, wid, traj), pos_logits, wid_logits
 
     @torch.no_grad()
-    def sample(self, n: int, z: torch.Tensor | None = None, gen: torch.Generator | None = None) -> Sample:
+    def sample(self, n: int, z: torch.Tensor | None = None, gen: torch.Generator | None = None,
+               net: nn.Module | None = None) -> Sample:
         """``n`` sampled strokes (noise drawn here unless given)."""
-        return self._draw(self.noise(n, gen) if z is None else z, gen)[0]
+        return self._draw(self.noise(n, gen) if z is None else z, gen, net)[0]
 
     @staticmethod
     def _log_prob(s: Sample, pos_logits: torch.Tensor, wid_logits: torch.Tensor) -> torch.Tensor:
@@ -159,30 +168,34 @@ class StrokeGAN(AdversarialLearner):
         return (h(pos_logits) + h(wid_logits)).sum(-1)
 
     @torch.no_grad()
-    def entropy(self, n: int = 256) -> float:
-        """Mean entropy (nats) of G's softmaxes per stroke: how diverse its writing still is."""
+    def entropy_given_z(self, n: int = 256, net: nn.Module | None = None) -> float:
+        """Mean entropy (nats per stroke) of G's softmaxes for a *fixed* noise z: how random the
+        sampling of one z's points still is (48.3 when uniform).  It says nothing of how the
+        strokes differ across z: a G that writes one stroke for every z, but samples it
+        loosely, scores high (variety across z is the studies' ``variety``)."""
         z = self.noise(n, torch_generator("entropy probe"))  # the same noise always, not the training stream
-        return float(self._entropy(*self.G(z)).mean())
+        return float(self._entropy(*(net or self.G)(z)).mean())
 
-    def images(self, trajectory: np.ndarray) -> torch.Tensor:
-        """W(.) of the strokes the robot writes along ``trajectory`` ``[B, T_N, 3]``."""
-        return torch.as_tensor(np.asarray(self.write(trajectory).images, dtype=np.float32))
+    def write_strokes(self, trajectory: np.ndarray) -> Written:
+        """The robot writes ``trajectory`` ``[B, T_N, 3]``; its W(.) images and traced tip paths."""
+        res = self.write(trajectory)
+        return Written(trajectory, np.asarray(res.images, dtype=np.float32), res.tip_paths)
 
     def g_step(self) -> dict:
         """One g-step (Algorithm 1 lines 4-13): sample, write, reward by D(W(G(z))), eq. 10 update."""
         s, pos_logits, wid_logits = self._draw(self.noise(self.hp.batch))
-        r = self.reward(self.images(s.trajectory))
+        r, r_d = self.rewards(self.write_strokes(s.trajectory))
         loss = self.reinforce_loss(r, self._log_prob(s, pos_logits, wid_logits))  # minus eq. 7 (eqs. 8-10)
-        if self.hp.entropy_bonus:
+        if self.hp.entropy_bonus:  # the policy's entropy given z (the RL entropy bonus)
             loss = loss - self.hp.entropy_bonus * self._entropy(pos_logits, wid_logits).mean()
-        return self.ascend(loss, r)
+        return self.ascend(loss, r_d)
 
     def fakes(self, n: int) -> torch.Tensor:
         """The d-step's fakes (Algorithm 1 lines 16-17, eq. 6): ``n`` fresh strokes."""
-        return self.images(self.sample(n).trajectory)
+        return torch.as_tensor(self.write_strokes(self.sample(n).trajectory).images)
 
     @torch.no_grad()
-    def generate(self, n: int, gen: torch.Generator | None = None) -> Written:
-        """``n`` strokes from the current G: trajectories ``[n, T_N, 3]`` and images ``[n, 1, 28, 28]``."""
-        s = self.sample(n, gen=gen)
-        return Written(s.trajectory, self.images(s.trajectory).numpy())
+    def generate(self, n: int, gen: torch.Generator | None = None, net: nn.Module | None = None) -> Written:
+        """``n`` strokes from ``net`` (default the current G): trajectories ``[n, T_N, 3]``, images
+        ``[n, 1, 28, 28]`` and tip paths."""
+        return self.write_strokes(self.sample(n, gen=gen, net=net).trajectory)

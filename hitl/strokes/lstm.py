@@ -32,7 +32,13 @@ describe "the occurrence probability of the stroke calculated by multiplying the
 probabilities of all the trajectory points", whose log is the *sum* of the points'
 log-likelihoods; we implement the sum.  As in paper 001, eq. 13 is written without the sign
 that gradient *ascent* (eq. 15) needs; the loss here is its negative.  The baselines, the reward
-and the d-step are :mod:`hitl.strokes.adversarial`'s, shared with paper 001.
+and the d-step are :mod:`hitl.strokes.adversarial`'s, shared with paper 001, with the levers
+against mode collapse and the start reward.
+
+Ours, not in the paper: ``step_noise`` (0 = the paper) appends that many fresh standard normal
+numbers to the LSTM's input at every loop, noise injected per step, a source of variety beside
+``c_0`` that the LSTM cannot learn to map away once and for all (``c_0`` passes through a learned
+map, which training can shrink).
 """
 from __future__ import annotations
 
@@ -44,7 +50,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from hitl.strokes.adversarial import AdversarialHyper, AdversarialLearner, Written
+from hitl.strokes.adversarial import AdversarialHyper, AdversarialLearner, Written, with_minibatch
 from sim.strokes.loop_camera import LoopCamera
 
 
@@ -57,6 +63,7 @@ class LstmHyper(AdversarialHyper):
     fc_hidden: int = 64  # width of f's first layer (eq. 2: "two-layer full connection")
     t: tuple[float, float, float] = (28.0, 28.0, 4.0)  # eq. 4: the maximum of (x, y, z)
     sigma: float = 1.0  # std of the Gaussian in paper units (eq. 3, see module docstring)
+    step_noise: int = 0  # fresh noise numbers appended to the input at each loop; 0 = the paper
     lr_g: float = 3e-4
     lr_d: float = 1e-4
 
@@ -64,6 +71,8 @@ class LstmHyper(AdversarialHyper):
         super().__post_init__()
         if self.sigma <= 0:
             raise ValueError(f"sigma must be positive; got {self.sigma}")
+        if self.step_noise < 0:
+            raise ValueError(f"step_noise must be >= 0; got {self.step_noise}")
         self.check_positive("hidden", "fc_hidden")
 
 
@@ -75,7 +84,7 @@ class LstmGenerator(nn.Module):
         self.hp = hp
         self.h_from_mean = nn.Linear(784, hp.hidden)  # eq. 16's h_0, mapped to 60-d
         self.c_from_noise = nn.Linear(784, hp.hidden)  # c_0 "a random vector of 28 x 28"
-        self.cell = nn.LSTMCell(784, hp.hidden)  # eq. 1
+        self.cell = nn.LSTMCell(784 + hp.step_noise, hp.hidden)  # eq. 1 (its input p_{i-1}, and step noise)
         self.f = nn.Sequential(nn.Linear(hp.hidden, hp.fc_hidden), nn.ReLU(), nn.Linear(hp.fc_hidden, 3))
         self.register_buffer("t", torch.tensor(hp.t, dtype=torch.float32))
 
@@ -85,27 +94,32 @@ class LstmGenerator(nn.Module):
         c0 = self.c_from_noise(noise.reshape(b, 784))
         return h0, c0
 
-    def step(self, p_prev: torch.Tensor, h: torch.Tensor, c: torch.Tensor):
-        """One loop: eq. 1 then eq. 2; returns the mean ``t * mu_i`` in paper units and the state."""
-        h, c = self.cell(p_prev.reshape(p_prev.shape[0], 784), (h, c))
+    def step(self, p_prev: torch.Tensor, h: torch.Tensor, c: torch.Tensor, eps: torch.Tensor | None = None):
+        """One loop: eq. 1 then eq. 2; returns the mean ``t * mu_i`` in paper units and the state.
+        ``eps``: the loop's step noise ``[B, step_noise]`` (when ``step_noise > 0``)."""
+        x = p_prev.reshape(p_prev.shape[0], 784)
+        h, c = self.cell(x if eps is None else torch.cat([x, eps], 1), (h, c))
         mu = torch.sigmoid(self.f(h))  # eq. 2
         return mu * self.t, h, c
 
 
 class CnnDiscriminator(nn.Module):
-    """Figure 4: conv(10, 5x5) - pool - conv(20, 5x5) - pool -> 320 -> fc(50) -> fc(1) (a logit)."""
+    """Figure 4: conv(10, 5x5) - pool - conv(20, 5x5) - pool -> 320 -> fc(50) -> fc(1) (a logit).
+    With ``minibatch_kernels`` fc(50)'s features are joined by minibatch discrimination's
+    (:class:`~hitl.strokes.adversarial.MinibatchDiscrimination`)."""
 
-    def __init__(self):
+    def __init__(self, minibatch_kernels: int = 0, minibatch_dims: int = 5):
         super().__init__()
         self.conv1 = nn.Conv2d(1, 10, 5)
         self.conv2 = nn.Conv2d(10, 20, 5)
         self.fc1 = nn.Linear(320, 50)
-        self.fc2 = nn.Linear(50, 1)
+        self.minibatch, width = with_minibatch(50, minibatch_kernels, minibatch_dims)
+        self.fc2 = nn.Linear(width, 1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         x = F.relu(F.max_pool2d(self.conv1(x), 2))
         x = F.relu(F.max_pool2d(self.conv2(x), 2))
-        return self.fc2(F.relu(self.fc1(x.flatten(1)))).squeeze(-1)
+        return self.fc2(self.minibatch(F.relu(self.fc1(x.flatten(1))))).squeeze(-1)
 
 
 @dataclass
@@ -116,8 +130,8 @@ class Rollout(Written):
 
     inputs: np.ndarray  # [B, k, 1, 28, 28] the LSTM's input at each loop: p_0 (blank) .. p_{k-1}
     frames: np.ndarray  # [B, k, 1, 28, 28] the loop camera's image after each loop: p_1 .. p_k
-    tip_paths: np.ndarray  # [B, M, 3] the pen tip's path for the whole stroke
     log_prob: torch.Tensor  # [B] sum over loops of log N(M_i | t mu_i, sigma^2 I) (eq. 13)
+    step_noise: np.ndarray  # [B, k, step_noise] the noise appended to each loop's input (may be empty)
 
 
 def gaussian_log_prob(x: torch.Tensor, mean: torch.Tensor, sigma: float) -> torch.Tensor:
@@ -131,38 +145,44 @@ class StrokeLSTMGAN(AdversarialLearner):
 
     ``write(points [B, n, 3]) -> WriteResult`` is the robot (any number of points ``n``);
     ``camera`` the loop camera; ``mean_image`` the type's mean real image (eq. 16); ``k`` the
-    number of loops (2 for simple strokes, 5 for complex ones, section 2.2)."""
+    number of loops (2 for simple strokes, 5 for complex ones, section 2.2); ``human_start`` the
+    type's mean human start point (for the start reward)."""
 
     def __init__(self, write, mean_image, k: int, hp: LstmHyper | None = None,
-                 camera: LoopCamera | None = None, seed: int = 0):
+                 camera: LoopCamera | None = None, seed: int = 0, human_start=None):
         if k < 1:
             raise ValueError(f"the number of loops k must be at least 1; got {k}")
         hp = hp or LstmHyper()
         self.k = k
         self.camera = camera or LoopCamera()
         self.mean_image = torch.as_tensor(np.asarray(mean_image, np.float32)).reshape(784)
-        super().__init__(write, hp, seed, lambda: LstmGenerator(hp), CnnDiscriminator)
+        super().__init__(write, hp, seed, lambda: LstmGenerator(hp), CnnDiscriminator, human_start=human_start)
 
     def noise(self, n: int, gen: torch.Generator | None = None) -> torch.Tensor:
         """c_0's random 28x28 vector, standard normal."""
         return torch.randn(n, 784, generator=gen or self.gen)
 
     def rollout(self, n: int, noise: torch.Tensor | None = None, grad: bool = False,
-                deterministic: bool = False, gen: torch.Generator | None = None) -> Rollout:
+                deterministic: bool = False, gen: torch.Generator | None = None,
+                net: nn.Module | None = None) -> Rollout:
         """Algorithm 1 lines 4-8: ``k`` loops of LSTM step, Gaussian sample, robot writes,
         camera looks.  With ``grad`` the log-likelihood keeps its graph for eq. 14;
         ``deterministic`` writes the means (no sampling); ``gen`` draws the random numbers
-        (default: the learner's own stream)."""
+        (default: the learner's own stream); ``net`` another generator of the same shape
+        (G's moving average)."""
         gen = gen or self.gen
+        G = net or self.G
         noise = self.noise(n, gen) if noise is None else noise
         with torch.set_grad_enabled(grad):
-            h, c = self.G.initial_state(self.mean_image, noise)
+            h, c = G.initial_state(self.mean_image, noise)
             p = torch.zeros(n, 1, 28, 28)  # p_0: a blank image
-            points, inputs, frames, logp = [], [], [], []
+            points, inputs, frames, logp, eps_all = [], [], [], [], []
             res = None
             for i in range(self.k):
                 inputs.append(p.numpy())
-                mean, h, c = self.G.step(p, h, c)
+                eps = torch.randn(n, self.hp.step_noise, generator=gen) if self.hp.step_noise else None
+                eps_all.append(np.zeros((n, 0), np.float32) if eps is None else eps.numpy())
+                mean, h, c = G.step(p, h, c, eps)
                 m = mean.detach().clone()
                 if not deterministic:
                     m = m + self.hp.sigma * torch.randn(m.shape, generator=gen)
@@ -174,20 +194,20 @@ class StrokeLSTMGAN(AdversarialLearner):
                 p = torch.as_tensor(frame)
             log_prob = torch.stack(logp, 1).sum(1)
         return Rollout(points=np.stack(points, 1).astype(np.float32), images=np.asarray(res.images, np.float32),
-                       inputs=np.stack(inputs, 1), frames=np.stack(frames, 1), tip_paths=res.tip_paths,
-                       log_prob=log_prob)
+                       tip_paths=res.tip_paths, inputs=np.stack(inputs, 1), frames=np.stack(frames, 1),
+                       log_prob=log_prob, step_noise=np.stack(eps_all, 1))
 
     def g_step(self) -> dict:
         """One g-step: a batch of closed-loop rollouts, rewards D(G(p_0, h_0, c_0)), eq. 15 update."""
         r = self.rollout(self.hp.batch, grad=True)
-        rew = self.reward(r.images)
-        return self.ascend(self.reinforce_loss(rew, r.log_prob), rew)  # minus eq. 13 (ascent, eqs. 14-15)
+        total, r_d = self.rewards(r)
+        return self.ascend(self.reinforce_loss(total, r.log_prob), r_d)  # minus eq. 13 (ascent, eqs. 14-15)
 
     def fakes(self, n: int) -> torch.Tensor:
         """The d-step's fakes (Algorithm 1 lines 12-13, eq. 12 as intended): ``n`` fresh strokes."""
         return torch.as_tensor(self.rollout(n).images)
 
     @torch.no_grad()
-    def generate(self, n: int, gen: torch.Generator | None = None) -> Rollout:
-        """``n`` strokes from the current LSTM (``gen``: evaluation's own random numbers)."""
-        return self.rollout(n, gen=gen)
+    def generate(self, n: int, gen: torch.Generator | None = None, net: nn.Module | None = None) -> Rollout:
+        """``n`` strokes from ``net`` (default the current LSTM; ``gen``: evaluation's own random numbers)."""
+        return self.rollout(n, gen=gen, net=net)

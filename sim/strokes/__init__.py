@@ -6,7 +6,7 @@ stroke's centreline, in writing order and writing direction, labelled with its C
 (``kvg:type``, a character of the Unicode block "CJK Strokes").  One module a concept:
 
 * :mod:`sim.strokes.svg`: SVG path ``d`` attributes to polylines, arc length, resampling;
-* :mod:`sim.strokes.types`: the papers' six basic strokes and the KanjiVG labels that make them;
+* :mod:`sim.strokes.types`: the papers' basic strokes (seven over both papers) and the KanjiVG labels that make them;
 * :mod:`sim.strokes.kanjivg`: reading the installed KanjiVG files (cached on disk) and the
   distinct strokes of each type;
 * :mod:`sim.strokes.dataset`: the real stroke samples, normalised into the writing frame and

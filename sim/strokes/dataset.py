@@ -115,7 +115,7 @@ def draw_strokes(centrelines: np.ndarray, pressures: np.ndarray, writer: FastWri
 def load_strokes(types=None, per_type: int = 800, seed: int = 0, frame_extent: float = 20.0,
                  pressure_jitter: float = 0.25, brush: BrushModel | None = None,
                  camera: Camera | None = None, progress: bool = False) -> StrokeSet:
-    """``per_type`` real strokes of each type (all six by default), drawn at 28x28.
+    """``per_type`` real strokes of each type (all seven by default), drawn at 28x28.
 
     The strokes of a type are a random choice among the distinct KanjiVG strokes of that type,
     drawn from the stream ``numpy_rng(seed, name, "real strokes")`` (so they do not depend on

@@ -1,7 +1,13 @@
-"""The six basic strokes of papers 001 and 002 and the KanjiVG stroke types that make them.
+"""The basic strokes of papers 001 and 002 and the KanjiVG stroke types that make them.
 
-The papers' "short" and "long" left-falling strokes are both KanjiVG's ``㇒`` (P), told apart by
-their length in the character's 109x109 frame (:attr:`StrokeType.length`).
+Paper 001 trains six (section III-A and the epochs of III-B): horizontal, short and long
+left-falling, horizontal-and-left-falling, right-falling, vertical-turn-right-hook
+(:data:`PAPER_001_TYPES`).  Paper 002 trains six too but names five (section 3.1): horizontal,
+short left-falling, right-falling, vertical-turn-right-hook and horizontal hook
+(:data:`PAPER_002_TYPES`); the sixth row of its Fig. 5 is not named in the text.  KanjiVG has all
+seven.  The papers' "short" and "long" left-falling strokes are both KanjiVG's ``㇒`` (P), told
+apart by their length in the character's 109x109 frame (:attr:`StrokeType.length`); the
+horizontal hook is KanjiVG's ``㇖`` (HG) with its variants ``㇖a`` and ``㇖b``.
 """
 from __future__ import annotations
 
@@ -9,12 +15,12 @@ from dataclasses import dataclass
 
 
 class StrokeTypeError(ValueError):
-    """A stroke-type name that is not one of the six; the message lists the valid names."""
+    """A stroke-type name that is not one of the seven; the message lists the valid names."""
 
 
 @dataclass(frozen=True)
 class StrokeType:
-    """One of the papers' six basic strokes and the KanjiVG strokes that make it.
+    """One of the papers' basic strokes and the KanjiVG strokes that make it.
 
     ``kvg_types``: the exact ``kvg:type`` labels taken (ambiguous labels such as ``㇔/㇏`` are
     left out); ``length``: the range of centreline length in KanjiVG units (the 109 frame) that
@@ -50,9 +56,16 @@ STROKE_TYPES: dict[str, StrokeType] = {
         StrokeType("vertical_turn_right_hook", "竖弯钩 shu wan gou", ("㇟",),
                    ((0.0, 2.8), (0.4, 2.2), (0.85, 2.4), (1.0, 0.6)),
                    description="down, turning right, ending in an upward hook"),
+        StrokeType("horizontal_hook", "横钩 heng gou", ("㇖", "㇖a", "㇖b"),
+                   ((0.0, 3.0), (0.15, 2.2), (0.75, 2.4), (0.88, 3.0), (1.0, 0.6)),
+                   description="left to right, pressing at the corner, hooking down to the left"),
     )
 }
 STROKE_NAMES: tuple[str, ...] = tuple(STROKE_TYPES)
+PAPER_001_TYPES: tuple[str, ...] = ("horizontal", "short_left_falling", "horizontal_left_falling", "right_falling",
+                                    "long_left_falling", "vertical_turn_right_hook")
+PAPER_002_TYPES: tuple[str, ...] = ("horizontal", "short_left_falling", "right_falling", "vertical_turn_right_hook",
+                                    "horizontal_hook")
 
 
 def stroke_type(name: str) -> StrokeType:
@@ -67,7 +80,7 @@ def stroke_type(name: str) -> StrokeType:
 
 
 def resolve_types(names=None) -> tuple[str, ...]:
-    """Validated canonical names, no duplicates: all six when ``names`` is None or ``"all"``;
+    """Validated canonical names, no duplicates: all seven when ``names`` is None or ``"all"``;
     else a list of names or one comma-separated string of them."""
     if names is None or (isinstance(names, str) and names.strip().lower() == "all"):
         return STROKE_NAMES

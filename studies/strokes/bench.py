@@ -1,38 +1,52 @@
 """The bench both strokes studies measure on: the real strokes, the judge, and the scores.
 
-* :class:`StrokeBench`: the six types' real strokes from KanjiVG (:mod:`sim.strokes.dataset`),
-  split into a training part (the discriminators' ``X_real``, the judge's training set) and a
-  held-out part (FID's reference), and the *judge*: a stroke-type classifier
+* :class:`StrokeBench`: every type's real strokes from KanjiVG (:mod:`sim.strokes.dataset`),
+  split three ways: a training part (the discriminators' ``X_real``, the judge's training set),
+  a validation part (model selection, :meth:`StrokeBench.validate`) and a held-out part (the
+  reference of the FID the reports give, :meth:`StrokeBench.evaluate`; nothing that decides
+  anything reads it); and the *judge*: a stroke-type classifier
   (``cached_classifier("stroke_type", ...)``, its own seed; DESIGN decision 8: never the
-  learner's discriminator) whose penultimate features are FID's feature space.
-* :meth:`StrokeBench.evaluate`: FID and KID of written strokes against the held-out real strokes
-  of their type (equal counts), and the fraction the judge classifies as their target type.
-* :func:`human_direction`: whether a written stroke runs the way people write it (its first
-  pen-down point nearer the human start point than its last one), which paper 002 describes
-  only in words (section 3.2, "some stroke's writing sequence was in accordance with human
-  writing habits").
+  learner's discriminator) whose penultimate features are FID's feature space, not Inception's.
+* :meth:`StrokeBench.evaluate`: FID and KID of written strokes against as many held-out real
+  strokes of their type, the fraction the judge classifies as their target type, and the
+  measures of :mod:`studies.strokes.measures` (variety, thickness along the stroke, writing
+  direction).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
+import torch
 
+from hitl.strokes.adversarial import Written
 from sim.classifier import GlyphClassifier, cached_classifier
 from sim.config import ConfigError
-from sim.strokes.dataset import StrokeSet, load_strokes, normalise_centreline
-from sim.trajectory import clip_to_bounds
+from sim.strokes.dataset import StrokeSet, load_strokes
 from studies.metrics import FeatureExtractor, fid, kid
+from studies.strokes.measures import (direction_fraction, distinct, human_paths, thickness_profiles,
+                                      thickness_variation, variety)
+
+TEST_FRACTION = 0.25  # of each type's real strokes: held out for the reported FID
+VALIDATION_FRACTION = 0.125  # of each type's real strokes: model selection
+
+
+def real_tip_paths(strokes: StrokeSet) -> np.ndarray:
+    """Real strokes as the brush traced them: centreline and pressure ``[N, n, 3]``."""
+    return np.concatenate([strokes.centrelines, strokes.pressures[..., None]], -1)
 
 
 @dataclass
 class StrokeBench:
-    data: StrokeSet  # all six types
-    train: StrokeSet
-    test: StrokeSet
+    data: StrokeSet  # all types
+    train: StrokeSet  # D's X_real, the judge's training set, the direction references
+    validation: StrokeSet  # model selection only
+    test: StrokeSet  # held out: the FID the reports give
     judge: GlyphClassifier
     features: FeatureExtractor
-    human_starts: dict  # type -> mean human start point in the normalised frame [2]
+    human_starts: dict  # type -> mean human start point in the normalised frame [2] (the start reward)
+    human_paths: dict  # type -> its training strokes as direction references [R, 16, 2]
+    _cache: dict = field(default_factory=dict, repr=False)  # the real strokes' judge features
 
     def real(self, name: str) -> np.ndarray:
         """``X_real`` for the discriminator of ``name`` (the training part)."""
@@ -42,23 +56,69 @@ class StrokeBench:
         """Eq. 16 of paper 002: the mean real image of the type, ``h_0``'s source."""
         return self.real(name).mean(0)
 
+    def n_validation(self, name: str) -> int:
+        return len(self.validation.of(name))
+
     def check_eval_size(self, n: int):
         small = min(len(self.test.of(t)) for t in self.data.names)
         if n > small or n < 2:
             raise ConfigError(f"n_eval={n} must lie in 2..{small} (held-out real strokes per type)")
 
-    def evaluate(self, name: str, images: np.ndarray, seed: int = 0) -> dict:
-        """FID and KID against ``len(images)`` held-out real strokes of ``name``; judge accuracy."""
+    def validate(self, name: str, images: np.ndarray) -> float:
+        """FID of ``n_validation(name)`` written strokes against the validation real strokes of
+        ``name``: the number model selection reads (never the held-out part)."""
+        ref = self._features("validation", name)
+        if len(images) != len(ref):
+            raise ValueError(f"validation compares {len(ref)} written strokes of {name}; got {len(images)}")
+        return fid(self.features(images), ref)
+
+    def held_out(self, name: str, n: int, seed: int = 0) -> StrokeSet:
+        """``n`` held-out real strokes of ``name``: all of them, or a fixed choice by ``seed``."""
+        held = self.test.of(name)
+        if n > len(held):
+            raise ValueError(f"{n} written strokes but only {len(held)} held-out real ones of {name}")
+        if n == len(held):
+            return held
+        return held.subset(np.sort(np.random.default_rng(seed).choice(len(held), n, replace=False)))
+
+    def evaluate(self, name: str, written: Written, seed: int = 0) -> dict:
+        """Scores of ``written`` against as many held-out real strokes of ``name``
+        (:meth:`held_out`): FID, judge accuracy, empty strokes, variety, distinct images of 64,
+        thickness along the stroke and writing direction.  (KID: :meth:`kid`.)"""
+        images = np.asarray(written.images)
         n = len(images)
-        ref = self.test.of(name).images
-        if n > len(ref):
-            raise ValueError(f"{n} written strokes but only {len(ref)} held-out real ones of {name}")
-        ref = ref[np.random.default_rng(seed).choice(len(ref), n, replace=False)] if n < len(ref) else ref
-        fw, fr = self.features(images), self.features(ref)
+        fw = self.features(images)
+        fr, rp = self._reference(name, n, seed)
         label = self.data.names.index(name)
-        acc = float((self.judge.predict_proba(images).argmax(-1) == label).mean())
-        empty = float((np.asarray(images).reshape(n, -1).max(1) <= 0).mean())  # no ink on the board
-        return {"fid": fid(fw, fr), "kid": kid(fw, fr, subset_size=min(100, n)), "accuracy": acc, "empty": empty}
+        with torch.no_grad():  # the judge's class scores from the same features (fc2; dropout is off in eval)
+            acc = float((self.judge.fc2(torch.as_tensor(fw, dtype=torch.float32)).argmax(-1) == label).float().mean())
+        empty = float((images.reshape(n, -1).max(1) <= 0).mean())  # no ink on the board
+        wp, wv = thickness_profiles(written.tip_paths)
+        thick = thickness_variation(wp[wv], rp)
+        return {"fid": fid(fw, fr), "accuracy": acc, "empty": empty,
+                "variety": variety(fw, fr), "distinct_of_64": distinct(images),
+                "thickness_cv": thick["cv"], "thickness_ratio": thick["ratio"], "thickness_r": thick["profile_r"],
+                "direction": direction_fraction(written.points, self.human_paths[name])}
+
+    def kid(self, name: str, images: np.ndarray, seed: int = 0) -> float:
+        """KID of written strokes against as many held-out real ones (:meth:`held_out`)."""
+        fr, _ = self._reference(name, len(images), seed)
+        return kid(self.features(images), fr, subset_size=min(100, len(images)))
+
+    def _features(self, part: str, name: str) -> np.ndarray:
+        key = (part, name)
+        if key not in self._cache:
+            self._cache[key] = self.features(getattr(self, part).of(name).images)
+        return self._cache[key]
+
+    def _reference(self, name: str, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+        """The held-out reference's judge features and valid thickness profiles (cached)."""
+        key = ("reference", name, n, seed)
+        if key not in self._cache:
+            held = self.held_out(name, n, seed)
+            rp, rv = thickness_profiles(real_tip_paths(held))
+            self._cache[key] = (self.features(held.images), rp[rv])
+        return self._cache[key]
 
     def real_floor(self, name: str, n: int) -> float:
         """FID between n training and n held-out real strokes: what 'as real as real' scores."""
@@ -70,41 +130,21 @@ class StrokeBench:
         return float((self.judge.predict_proba(self.test.images).argmax(-1) == self.test.labels).mean())
 
 
+def split_three(data: StrokeSet, seed: int = 0) -> tuple[StrokeSet, StrokeSet, StrokeSet]:
+    """(train, validation, test): :data:`TEST_FRACTION` of each type held out, then
+    :data:`VALIDATION_FRACTION` of the whole taken from the rest (800 per type: 500, 100, 200)."""
+    rest, test = data.split(TEST_FRACTION, seed=seed)
+    train, validation = rest.split(VALIDATION_FRACTION / (1 - TEST_FRACTION), seed=seed)
+    return train, validation, test
+
+
 def prepare(per_type: int = 800, seed: int = 0, judge_seed: int = 202, judge_epochs: int = 12,
             progress: bool = False) -> StrokeBench:
-    """Real strokes of all six types (the judge always knows all six) and the judge."""
+    """Real strokes of all types (the judge always knows all of them), their split and the judge."""
     data = load_strokes(None, per_type=per_type, seed=seed, progress=progress)
-    train, test = data.split(0.25, seed=seed)
+    train, validation, test = split_three(data, seed)
     judge = cached_classifier("stroke_type", train.images, train.labels, len(data.names), seed=judge_seed,
                               epochs=judge_epochs, progress=progress)
-    starts = {}
-    for name in data.names:
-        s = data.of(name)
-        starts[name] = s.starts.mean(0)
-    return StrokeBench(data, train, test, judge, FeatureExtractor(judge), starts)
-
-
-def human_direction(points: np.ndarray, human_start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per stroke ``[B, n, 3]`` (written waypoints, raw or clipped): (in human direction, valid).
-
-    The pen-down waypoints (pressure > 0 after clipping) are normalised into the frame the real
-    centrelines live in (:func:`sim.strokes.dataset.normalise_centreline`: bounding box's longer side
-    20 units, centred); the stroke runs the human way when its first pen-down point is nearer
-    the type's mean human start point than its last pen-down point is.  A stroke with fewer than
-    two distinct pen-down points has no direction (``valid`` False)."""
-    pts = clip_to_bounds(np.asarray(points, np.float32))
-    out = np.zeros(len(pts), bool)
-    valid = np.zeros(len(pts), bool)
-    for b, p in enumerate(pts):
-        down = p[p[:, 2] > 0, :2]
-        if len(down) < 2 or np.ptp(down, axis=0).max() < 1e-6:
-            continue
-        q = normalise_centreline(down[None])[0]
-        valid[b] = True
-        out[b] = np.linalg.norm(q[0] - human_start) < np.linalg.norm(q[-1] - human_start)
-    return out, valid
-
-
-def direction_fraction(points: np.ndarray, human_start: np.ndarray) -> float:
-    ok, valid = human_direction(points, human_start)
-    return float(ok[valid].mean()) if valid.any() else float("nan")
+    starts = {name: train.of(name).starts.mean(0) for name in data.names}
+    paths = {name: human_paths(train.of(name).centrelines) for name in data.names}
+    return StrokeBench(data, train, validation, test, judge, FeatureExtractor(judge), starts, paths)

@@ -29,19 +29,22 @@ def start_study(cfg) -> StrokeBench:
 def run_stroke_study(cfg, desc: str, make_robot, train_type, report) -> dict:
     """A whole study: set up (:func:`start_study`), ``make_robot(cfg)``, ``train_type(cfg, bench,
     name, robot, bar)`` for every stroke type (the robot closed at the end, whatever happens),
-    then ``report(cfg, bench, results, wall_seconds)``, whose findings are returned."""
-    t0 = time.time()
+    then ``report(cfg, bench, results, wall_seconds, cpu_seconds)`` (this process's CPU time, all
+    threads), whose findings are returned."""
+    t0, c0 = time.time(), time.process_time()
     bench = start_study(cfg)
     robot = make_robot(cfg)
     results = train_types(cfg, lambda name, bar: train_type(cfg, bench, name, robot, bar), desc, robot.close)
-    return report(cfg, bench, results, time.time() - t0)
+    return report(cfg, bench, results, time.time() - t0, time.process_time() - c0)
 
 
 def type_line(s: dict, middle: str = "", tail: str = "") -> str:
-    """One stroke type's line of the command line's summary: FID untrained -> final, the
-    real-vs-real floor, the final accuracy (``middle`` after the type's name, ``tail`` at the end)."""
-    return (f"  {s['stroke_type']:26s}{middle} FID {s['fid_untrained']:8.1f} -> {s['fid_final']:7.1f} "
-            f"(real {s['fid_real_vs_real']:5.1f})  accuracy {s['accuracy_final']:.2f}{tail}")
+    """One stroke type's line of the command line's summary: FID untrained -> kept (its epoch),
+    the real-vs-real floor, variety and accuracy (``middle`` after the type's name, ``tail`` at
+    the end)."""
+    return (f"  {s['stroke_type']:26s}{middle} FID {s['fid_untrained']:7.1f} -> {s['fid']:6.1f} at "
+            f"{s['chosen_epoch']:5d} {s['chosen_generator']:3s} (real {s['fid_real_vs_real']:5.1f}, "
+            f"x{s['fid_over_floor']:5.1f})  variety {s['variety']:.2f}  accuracy {s['accuracy']:.2f}{tail}")
 
 
 def cli(argv, prog: str, doc: str, cls, section: str, run_study, summary_lines) -> dict:
@@ -57,7 +60,7 @@ def cli(argv, prog: str, doc: str, cls, section: str, run_study, summary_lines) 
         f = run_study(cfg)
     except ConfigError as exc:
         ap.error(str(exc))
-    print(f"report: {Path(cfg.out) / 'report.md'}  ({f['wall_seconds']:.0f} s)")
+    print(f"report: {Path(cfg.out) / 'report.md'}  ({f['wall_seconds']:.0f} s wall, {f['cpu_seconds']:.0f} s CPU)")
     for line in summary_lines(f):
         print(line)
     return f

@@ -9,23 +9,40 @@ command line (:func:`load_config`, through :mod:`sim.config`).
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from typing import ClassVar
 
-from hitl.strokes.adversarial import BASELINES
+from hitl.strokes.adversarial import BASELINES, AdversarialHyper
 from sim.config import ConfigError, load_file, resolve
 from sim.strokes.types import StrokeTypeError, resolve_types
 from sim.writers import WRITERS
+from studies.strokes.training import SELECTIONS
+
+# the fields of hitl.strokes.adversarial.AdversarialHyper a study config sets under the same name
+LEVERS = ("minibatch_kernels", "minibatch_dims", "diversity", "diversity_k", "direction", "ema")
 
 
 @dataclass
 class StrokeStudyConfig:
-    """The settings of a strokes study that do not depend on the paper."""
+    """The settings of a strokes study that do not depend on the paper.
 
-    types: str = "all"  # comma-separated stroke types, or "all"
+    The levers against mode collapse and the model selection (``minibatch_kernels`` ...
+    ``select``) default to the papers' algorithm here; each study's config sets the defaults
+    its measurements support (the README's ablation tables); ``paper = True`` sets
+    :attr:`PAPER`, the papers' algorithm, whatever the other settings say."""
+
+    types: str = "paper"  # comma-separated stroke types, "paper" (the study's paper's set) or "all"
     N: int = 64  # strokes per g-step; fakes per d-step equal the real ones
     baseline: str = "normalised"  # "none" is the papers' policy gradient as printed
     g_steps: int = 1  # per epoch (Algorithm 1)
     d_steps: int = 1
-    per_type: int = 800  # real strokes per type (paper 001: "more than 500"); 3/4 train, 1/4 held out
+    minibatch_kernels: int = 0  # minibatch discrimination in D (Salimans et al. 2016); 0 = the papers' D
+    minibatch_dims: int = 5
+    diversity: float = 0.0  # weight of the kNN entropy reward (the numeral learner's); 0 = D's reward only
+    diversity_k: int = 3
+    direction: float = 0.0  # weight of the start reward (brush lands where people start); 0 = D's only
+    ema: float = 0.0  # decay of the moving average of G's weights; 0 = none
+    select: str = "final"  # which generator is kept: "validation" (lowest validation FID) or "final"
+    per_type: int = 800  # real strokes per type (paper 001: "more than 500"): 500 train, 100 validation, 200 held out
     n_eval: int = 200  # strokes written per checkpoint for FID/KID/accuracy (= held-out per type)
     checkpoints: int = 8  # evaluations after the start, evenly spaced
     writer: str = "fast"  # "fast" or "arm"
@@ -35,13 +52,29 @@ class StrokeStudyConfig:
     threads: int = 1
     progress: bool = True
 
+    paper: bool = False  # the papers' algorithm: every lever of ours off (overrides the settings above)
+
+    PAPER_TYPES: ClassVar[tuple[str, ...]] = ()  # the study's paper's stroke types (each study sets them)
+    PAPER: ClassVar[dict] = {"baseline": "none", "minibatch_kernels": 0, "diversity": 0.0, "direction": 0.0,
+                             "ema": 0.0, "select": "final"}  # what ``paper`` sets (a study may add to it)
+
     def __post_init__(self):
+        if self.paper:
+            for k, v in self.PAPER.items():
+                setattr(self, k, v)
         try:
-            self.type_list = resolve_types(self.types)
+            paper = self.types.strip().lower() == "paper"
+            self.type_list = resolve_types(self.PAPER_TYPES if paper else self.types)
         except StrokeTypeError as exc:
             raise ConfigError(str(exc)) from None
+        if self.select not in SELECTIONS:
+            raise ConfigError(f"select must be one of {', '.join(SELECTIONS)}; got {self.select!r}")
         if self.baseline not in BASELINES:
             raise ConfigError(f"baseline must be one of {', '.join(BASELINES)}; got {self.baseline!r}")
+        try:
+            AdversarialHyper(**self.levers())
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
         if self.writer not in WRITERS:
             raise ConfigError(f"writer must be one of {', '.join(WRITERS)}; got {self.writer!r}")
         self.check_positive("N", "g_steps", "d_steps", "per_type", "checkpoints", "threads")
@@ -50,6 +83,10 @@ class StrokeStudyConfig:
         for name in names:
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be >= 1; got {getattr(self, name)}")
+
+    def levers(self) -> dict:
+        """The :class:`~hitl.strokes.adversarial.AdversarialHyper` settings this config holds."""
+        return {k: getattr(self, k) for k in LEVERS} | {"batch": self.N, "baseline": self.baseline}
 
     def epochs_for(self, name: str) -> int:
         """Epochs of the stroke type ``name`` (a study's config decides)."""

@@ -25,14 +25,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import ClassVar
 
 from hitl.strokes.gan import GanHyper, StrokeGAN
 from sim.config import ConfigError
+from sim.strokes.types import PAPER_001_TYPES
 from studies.strokes.bench import StrokeBench
 from studies.strokes.cli import cli, run_stroke_study, type_line
 from studies.strokes.config import StrokeStudyConfig
-from studies.strokes.report import (FigureTitles, findings, mean_accuracy, save_common_figures, scores,
-                                    write_report)
+from studies.strokes.report import (COLUMNS, FigureTitles, findings, lever_line, mean_accuracy,
+                                    save_common_figures, scores, write_report)
 from studies.strokes.training import make_robot, train_stroke_type
 
 # section III-B: "8,000 for the short left-falling stroke, 5,000 for the horizontal stroke,
@@ -48,6 +50,11 @@ PAPER_EPOCHS = {
 }
 
 
+# paper 001 does not train the horizontal hook (paper 002's type): it gets the epochs of paper 001's
+# most complex stroke
+OTHER_EPOCHS = max(PAPER_EPOCHS.values())
+
+
 @dataclass
 class StrokesGanConfig(StrokeStudyConfig):
     """Paper 001's study (with the settings both strokes studies share, :class:`StrokeStudyConfig`)."""
@@ -57,11 +64,15 @@ class StrokesGanConfig(StrokeStudyConfig):
     R_N: int = 20  # width levels (eq. 1)
     lr_g: float = 5e-4
     lr_d: float = 2e-4
+    entropy_bonus: float = 0.0  # weight of G's softmax entropy given z in the loss (the RL entropy bonus)
     epochs: int = 0  # per stroke type; 0 = the paper's epochs (section III-B) x epoch_scale,
     epoch_scale: float = 0.1  # but at least min_epochs
     min_epochs: int = 800
     arm: str = "writer4"  # with writer="arm": paper 001 drives four of a 5-DOF arm's joints
     out: str = "runs/strokes_gan"
+
+    PAPER_TYPES: ClassVar[tuple[str, ...]] = PAPER_001_TYPES
+    PAPER: ClassVar[dict] = {**StrokeStudyConfig.PAPER, "entropy_bonus": 0.0}
 
     def __post_init__(self):
         super().__post_init__()
@@ -73,11 +84,11 @@ class StrokesGanConfig(StrokeStudyConfig):
     def epochs_for(self, name: str) -> int:
         if self.epochs > 0:
             return self.epochs
-        return max(self.min_epochs, int(round(PAPER_EPOCHS[name] * self.epoch_scale)))
+        return max(self.min_epochs, int(round(PAPER_EPOCHS.get(name, OTHER_EPOCHS) * self.epoch_scale)))
 
     def hyper(self) -> GanHyper:
-        return GanHyper(Z=self.Z, T_N=self.T_N, R_N=self.R_N, batch=self.N, lr_g=self.lr_g, lr_d=self.lr_d,
-                        baseline=self.baseline)
+        return GanHyper(Z=self.Z, T_N=self.T_N, R_N=self.R_N, lr_g=self.lr_g, lr_d=self.lr_d,
+                        entropy_bonus=self.entropy_bonus, **self.levers())
 
 
 def robot_for(cfg: StrokesGanConfig):
@@ -87,53 +98,56 @@ def robot_for(cfg: StrokesGanConfig):
 
 def train_type(cfg: StrokesGanConfig, bench: StrokeBench, name: str, robot, bar=None) -> dict:
     """Algorithm 1 of paper 001 for one stroke type, with evaluations at the checkpoints."""
-    return train_stroke_type(cfg, bench, name, lambda seed: StrokeGAN(robot, cfg.hyper(), seed=seed), bar,
-                             extras=lambda gan: {"entropy": gan.entropy()})
+    return train_stroke_type(cfg, bench, name,
+                             lambda seed: StrokeGAN(robot, cfg.hyper(), seed=seed, human_start=bench.human_starts[name]),
+                             bar, measures=lambda gan, net: {"entropy_given_z": gan.entropy_given_z(net=net)})
 
 
 def summarise(cfg: StrokesGanConfig, bench: StrokeBench, results: list[dict]) -> list[dict]:
-    return [{"stroke_type": r["name"], "epochs": r["epochs"], "paper_epochs": PAPER_EPOCHS[r["name"]],
-             **scores(cfg, bench, r, "point_order_human"), "entropy_final": r["entropy"], "seconds": r["seconds"]}
-            for r in results]
+    out = []
+    for r in results:
+        c = r["chosen"]
+        kept = next(x for x in r["checkpoints"] if x["iteration"] == c["iteration"] and x["generator"] == c["generator"])
+        out.append({"stroke_type": r["name"], "epochs": r["epochs"], "paper_epochs": PAPER_EPOCHS.get(r["name"]),
+                    **scores(cfg, bench, r), "entropy_given_z": kept["entropy_given_z"], "seconds": r["seconds"]})
+    return out
 
 
 FIGURES = FigureTitles(
     stages="Paper 001 Fig. 4: written strokes at the early, middle and final stage (rows)",
     discriminator="Paper 001 Fig. 6: the discriminator over training", d_loss="D loss (eq. 6)",
-    final_samples="Paper 001 Fig. 7: real (top row) and final written strokes (bottom)")
+    final_samples="Paper 001 Fig. 7: real (top row) and the kept generator's strokes (bottom)")
 
 
-def report(cfg: StrokesGanConfig, bench: StrokeBench, results: list[dict], wall: float) -> dict:
+def report(cfg: StrokesGanConfig, bench: StrokeBench, results: list[dict], wall: float, cpu: float) -> dict:
     out = Path(cfg.out)
     summary = summarise(cfg, bench, results)
     save_common_figures(out, bench, results, summary, FIGURES)
     total = sum(s["epochs"] for s in summary)
-    paper_total = sum(PAPER_EPOCHS[s["stroke_type"]] for s in summary)
+    paper_total = sum(PAPER_EPOCHS.get(s["stroke_type"], OTHER_EPOCHS) for s in summary)
+    name0 = summary[0]["stroke_type"]
     head = [
-        "# Paper 001: GAN calligraphy robot, six basic strokes", "",
+        "# Paper 001: GAN calligraphy robot, basic strokes", "",
         f"Writer: `{cfg.writer}`{' (' + cfg.arm + ')' if cfg.writer == 'arm' else ''}; seed {cfg.seed}; "
         f"{total} epochs in all ({total / paper_total:.2f} of the paper's {paper_total}); batch N = {cfg.N}; "
-        f"wall time {wall:.0f} s.",
-        f"Real strokes: {cfg.per_type} per type ({len(bench.train.of(summary[0]['stroke_type']))} for D, "
-        f"{len(bench.test.of(summary[0]['stroke_type']))} held out for FID). "
-        f"The FID judge (stroke-type classifier, seed {cfg.judge_seed}) classifies "
-        f"{100 * bench.judge_accuracy():.1f}% of held-out real strokes correctly.", "",
-        "FID: written strokes vs held-out real strokes of the same type, both "
-        f"{cfg.n_eval} strokes, in the judge's feature space (lower is better; `fid_real_vs_real` is "
-        "real against real, the floor).  `accuracy_final`: fraction of final strokes the judge "
-        "classifies as their target type (chance 1/6); `empty_final`: fraction with no ink at all.  "
-        "`d_written_final`/`d_real_final`: D's mean "
-        "output over the last 5% of epochs.  `point_order_human`: fraction of final strokes whose "
-        "five points run the human way (paper 001 ignores the point order; section IV).  "
-        "`entropy_final`: G's softmax entropy per stroke in nats (48.3 when uniform; near 0: "
-        "every noise gives the same stroke).", "",
+        f"wall time {wall:.0f} s, CPU time {cpu:.0f} s.",
+        lever_line(cfg), "",
+        f"Real strokes: {cfg.per_type} per type ({len(bench.train.of(name0))} for D, "
+        f"{bench.n_validation(name0)} for model selection, {len(bench.test.of(name0))} held out for FID). "
+        f"The FID judge (a stroke-type classifier over all {len(bench.data.names)} types, seed {cfg.judge_seed}; "
+        f"not Inception) classifies {100 * bench.judge_accuracy():.1f}% of held-out real strokes correctly.", "",
+        COLUMNS,
+        "`entropy_given_z`: G's softmax entropy per stroke for a fixed noise z, in nats (48.3 when uniform): how "
+        "random one z's sampling is; it says nothing of how strokes differ across z (that is `variety`).", "",
     ]
-    closing = f"Mean accuracy of the final strokes: {100 * mean_accuracy(summary):.1f}% (chance 16.7%)."
+    closing = (f"Mean accuracy of the kept generators' strokes: {100 * mean_accuracy(summary):.1f}% "
+               f"(chance {100 / len(bench.data.names):.1f}%).")
     notes = ("Notes: eq. 7 is printed without the sign gradient ascent needs (eqs. 8-10): G minimises "
              "minus eq. 7.  The reward is D's output with a batch baseline "
-             f"(`baseline = {cfg.baseline}`; `none` is eq. 9 as printed).")
-    return write_report(out, findings(cfg, bench, summary, wall), head, closing,
-                        ["stages", "discriminator", "final_samples", "fid"], notes)
+             f"(`baseline = {cfg.baseline}`; `none` is eq. 9 as printed).  `--paper true` runs the paper's "
+             "algorithm (every lever above off).")
+    found = findings(cfg, bench, summary, results, wall, cpu, direction_goal=False)
+    return write_report(out, found, head, closing, ["stages", "discriminator", "final_samples", "fid"], notes)
 
 
 def run_study(cfg: StrokesGanConfig) -> dict:
@@ -141,8 +155,8 @@ def run_study(cfg: StrokesGanConfig) -> dict:
 
 
 def summary_lines(f: dict) -> list[str]:
-    """What the command line prints: a line per type, then the mean final accuracy."""
-    return [type_line(s) for s in f["summary"]] + [f"  mean accuracy of final strokes {f['mean_accuracy_final']:.3f}"]
+    """What the command line prints: a line per type, then the mean accuracy."""
+    return [type_line(s) for s in f["summary"]] + [f"  mean accuracy of kept strokes {f['mean_accuracy']:.3f}"]
 
 
 def main(argv=None):

@@ -31,22 +31,23 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 
 from hitl.strokes.lstm import LstmHyper, StrokeLSTMGAN
 from sim.config import ConfigError
 from sim.strokes.loop_camera import LoopCamera
-from sim.strokes.types import STROKE_NAMES, StrokeTypeError, stroke_type
+from sim.strokes.types import PAPER_002_TYPES, STROKE_NAMES, StrokeTypeError, stroke_type
 from studies.strokes.bench import StrokeBench
 from studies.strokes.cli import cli, run_stroke_study, type_line
 from studies.strokes.config import StrokeStudyConfig
-from studies.strokes.report import (STAGES, FigureTitles, findings, mean_accuracy, pad_columns,
-                                    save_common_figures, save_panels, scores, write_report)
+from studies.strokes.report import (COLUMNS, STAGES, FigureTitles, findings, lever_line, mean_accuracy,
+                                    pad_columns, save_common_figures, save_panels, scores, write_report)
 from studies.strokes.training import make_robot, train_stroke_type
 
 DEFAULT_LOOPS = ("horizontal:2,short_left_falling:2,right_falling:2,"
-                 "horizontal_left_falling:5,long_left_falling:5,vertical_turn_right_hook:5")
+                 "horizontal_left_falling:5,long_left_falling:5,vertical_turn_right_hook:5,horizontal_hook:5")
 
 
 def parse_loops(spec: str) -> dict[str, int]:
@@ -81,6 +82,7 @@ class StrokesLstmConfig(StrokeStudyConfig):
     loops: str = DEFAULT_LOOPS  # k per type: 2 simple, 5 complex (section 2.2)
     sigma: float = 1.0  # Gaussian std in paper units (eqs. 3-4, identity covariance)
     t_z: float = 4.0  # eq. 4's t = (28, 28, t_z): the largest brush press
+    step_noise: int = 0  # noise numbers appended to the LSTM's input at every loop; 0 = the paper (c_0 only)
     lr_g: float = 3e-4
     lr_d: float = 1e-4
     epochs: int = 600  # per stroke type
@@ -89,21 +91,25 @@ class StrokesLstmConfig(StrokeStudyConfig):
     arm: str = "three_dof"  # with writer="arm": paper 002's 3-DOF arm
     out: str = "runs/strokes_lstm"
 
+    PAPER_TYPES: ClassVar[tuple[str, ...]] = PAPER_002_TYPES
+    PAPER: ClassVar[dict] = {**StrokeStudyConfig.PAPER, "step_noise": 0}
+
     def __post_init__(self):
         super().__post_init__()
         self.loop_map = parse_loops(self.loops)
         if self.loop_view not in LoopCamera.VIEWS:
             raise ConfigError(f"loop_view must be one of {', '.join(LoopCamera.VIEWS)}; got {self.loop_view!r}")
         self.check_positive("hidden", "fc_hidden", "epochs")
-        if self.sigma <= 0 or self.t_z <= 0:
-            raise ConfigError(f"sigma and t_z must be positive; got {self.sigma}, {self.t_z}")
+        if self.sigma <= 0 or self.t_z <= 0 or self.step_noise < 0:
+            raise ConfigError(f"sigma and t_z must be positive, step_noise >= 0; got {self.sigma}, {self.t_z}, "
+                              f"{self.step_noise}")
 
     def epochs_for(self, name: str) -> int:
         return self.epochs
 
     def hyper(self) -> LstmHyper:
         return LstmHyper(hidden=self.hidden, fc_hidden=self.fc_hidden, t=(28.0, 28.0, self.t_z), sigma=self.sigma,
-                         batch=self.N, lr_g=self.lr_g, lr_d=self.lr_d, baseline=self.baseline)
+                         step_noise=self.step_noise, lr_g=self.lr_g, lr_d=self.lr_d, **self.levers())
 
     def camera(self) -> LoopCamera:
         return LoopCamera(view=self.loop_view, threshold=self.loop_threshold if self.loop_threshold > 0 else None)
@@ -117,20 +123,21 @@ def robot_for(cfg: StrokesLstmConfig):
 def train_type(cfg: StrokesLstmConfig, bench: StrokeBench, name: str, robot, bar=None) -> dict:
     """Algorithm 1 of paper 002 for one stroke type, with evaluations at the checkpoints."""
     k = cfg.loop_map[name]
-    r = train_stroke_type(cfg, bench, name, lambda seed: StrokeLSTMGAN(robot, bench.mean_image(name), k, cfg.hyper(),
-                                                                        camera=cfg.camera(), seed=seed), bar)
+    r = train_stroke_type(cfg, bench, name, lambda seed: StrokeLSTMGAN(
+        robot, bench.mean_image(name), k, cfg.hyper(), camera=cfg.camera(), seed=seed,
+        human_start=bench.human_starts[name]), bar)
     return {**r, "k": k}
 
 
 def summarise(cfg: StrokesLstmConfig, bench: StrokeBench, results: list[dict]) -> list[dict]:
-    return [{"stroke_type": r["name"], "loops_k": r["k"], "epochs": r["epochs"],
-             **scores(cfg, bench, r, "human_direction_final"), "seconds": r["seconds"]} for r in results]
+    return [{"stroke_type": r["name"], "loops_k": r["k"], "epochs": r["epochs"], **scores(cfg, bench, r),
+             "seconds": r["seconds"]} for r in results]
 
 
 FIGURES = FigureTitles(
     stages="Written strokes at the early, middle and final stage (rows)",
     discriminator="Paper 002 Fig. 7: the discriminator over training", d_loss="D loss (eq. 12)",
-    final_samples="Paper 002 Fig. 8: real (top row) and final written strokes (bottom)")
+    final_samples="Paper 002 Fig. 8: real (top row) and the kept generator's strokes (bottom)")
 
 
 def loop_images(rollout) -> np.ndarray:
@@ -138,7 +145,7 @@ def loop_images(rollout) -> np.ndarray:
     return np.concatenate([rollout.frames[:3, :, 0], rollout.images[:3]], 1)
 
 
-def report(cfg: StrokesLstmConfig, bench: StrokeBench, results: list[dict], wall: float) -> dict:
+def report(cfg: StrokesLstmConfig, bench: StrokeBench, results: list[dict], wall: float, cpu: float) -> dict:
     out = Path(cfg.out)
     summary = summarise(cfg, bench, results)
     width = max(r["k"] for r in results) + 1
@@ -150,32 +157,30 @@ def report(cfg: StrokesLstmConfig, bench: StrokeBench, results: list[dict], wall
                 "Paper 002 Fig. 6: the board after each loop (columns), then the W(.) image given to D",
                 ncols=3)
     save_common_figures(out, bench, results, summary, FIGURES)
-    mean_acc = mean_accuracy(summary)
-    mean_dir = float(np.nanmean([s["human_direction_final"] for s in summary]))
+    mean_dir = float(np.nanmean([s["direction"] for s in summary]))
     writer = f"`{cfg.writer}`" + (f" ({cfg.arm}, closed-form IK)" if cfg.writer == "arm" else "")
+    name0 = summary[0]["stroke_type"]
     head = [
-        "# Paper 002: LSTM closed-loop writer, six basic strokes", "",
+        "# Paper 002: LSTM closed-loop writer, basic strokes", "",
         f"Writer: {writer}; loop camera: `{cfg.loop_view}`; seed {cfg.seed}; {cfg.epochs} epochs per type, "
-        f"batch N = {cfg.N}; wall time {wall:.0f} s.",
-        f"Real strokes: {cfg.per_type} per type, 3/4 for D, 1/4 held out for FID. The FID judge "
-        f"(stroke-type classifier, seed {cfg.judge_seed}) classifies {100 * bench.judge_accuracy():.1f}% "
-        "of held-out real strokes correctly.", "",
-        f"FID: {cfg.n_eval} written vs {cfg.n_eval} held-out real strokes of the type, in the judge's feature "
-        "space (`fid_real_vs_real`: the floor).  `accuracy_final`: fraction of final strokes classified as "
-        "their type (chance 1/6); `empty_final`: fraction with no ink at all (every point lifted).  "
-        "`human_direction_final`: fraction of final strokes whose first pen-down "
-        "point lies nearer the human start point (the mean start of the type's KanjiVG strokes, in the "
-        "normalised frame) than their last one does, i.e. written in the human direction; paper 002 "
-        "reports this only in words (\"some\").  For a straight 2-loop stroke chance is 1/2.", "",
+        f"batch N = {cfg.N}; step noise {cfg.step_noise}; wall time {wall:.0f} s, CPU time {cpu:.0f} s.",
+        lever_line(cfg), "",
+        f"Real strokes: {cfg.per_type} per type ({len(bench.train.of(name0))} for D, "
+        f"{bench.n_validation(name0)} for model selection, {len(bench.test.of(name0))} held out for FID). "
+        f"The FID judge (a stroke-type classifier over all {len(bench.data.names)} types, seed {cfg.judge_seed}; "
+        f"not Inception) classifies {100 * bench.judge_accuracy():.1f}% of held-out real strokes correctly.", "",
+        COLUMNS, "",
     ]
-    closing = (f"Mean accuracy of the final strokes: {100 * mean_acc:.1f}% (chance 16.7%); mean fraction written "
-               f"in the human direction: {100 * mean_dir:.1f}%.")
+    closing = (f"Mean accuracy of the kept generators' strokes: {100 * mean_accuracy(summary):.1f}% "
+               f"(chance {100 / len(bench.data.names):.1f}%); mean fraction written in KanjiVG's point order: "
+               f"{100 * mean_dir:.1f}%.")
     notes = ("Notes: eqs. 11-12 print `sigmoid` where the GAN loss has `log`, eqs. 13-14 a product of "
              "log-likelihoods where the text means the log of their product (a sum); eq. 4's covariance is read "
              "in paper units (std `sigma`), see `hitl/strokes/lstm.py`.  The loop image is the fixed board frame "
              "(`loop_view = frame`) so that the LSTM sees where the pen is; D sees W(.) of the stroke, as the real "
-             "strokes are.")
-    found = findings(cfg, bench, summary, wall, mean_human_direction_final=mean_dir)
+             "strokes are.  `--paper true` runs the paper's algorithm (every lever above off, no step noise).")
+    found = findings(cfg, bench, summary, results, wall, cpu, direction_goal=True)
+    found["mean_direction"] = mean_dir
     return write_report(out, found, head, closing, ["loops", "stages", "discriminator", "final_samples", "fid"], notes)
 
 
@@ -185,10 +190,8 @@ def run_study(cfg: StrokesLstmConfig) -> dict:
 
 def summary_lines(f: dict) -> list[str]:
     """What the command line prints: a line per type (with its loops and writing direction), then the means."""
-    lines = [type_line(s, f" k={s['loops_k']}", f"  human direction {s['human_direction_final']:.2f}")
-             for s in f["summary"]]
-    return lines + [f"  mean accuracy {f['mean_accuracy_final']:.3f}, "
-                    f"mean human direction {f['mean_human_direction_final']:.3f}"]
+    lines = [type_line(s, f" k={s['loops_k']}", f"  direction {s['direction']:.2f}") for s in f["summary"]]
+    return lines + [f"  mean accuracy {f['mean_accuracy']:.3f}, mean direction {f['mean_direction']:.3f}"]
 
 
 def main(argv=None):

@@ -1,8 +1,11 @@
 """The strokes studies' outputs: the summary, the tables, the figures and ``report.md``.
 
-* :func:`scores`: the summary columns both studies report for a type (FID untrained / early /
-  middle / final and its real-vs-real floor, KID, judge accuracy, empty strokes, D's outputs,
-  the writing direction);
+* :func:`scores`: the summary columns both studies report for a type: the kept generator
+  (chosen epoch) and its held-out scores (FID and its real-vs-real floor, KID, judge accuracy,
+  empty strokes, variety, thickness, writing direction), FID untrained and at the last epoch,
+  D's outputs;
+* :func:`goals` and :func:`selection_table`: issue 20's goals per type, and what model
+  selection gains over the last epoch's generator;
 * :func:`write_tables`: ``summary.csv``, ``checkpoints.csv``, ``history.csv``;
 * :func:`save_common_figures`: ``stages.png``, ``discriminator.png``, ``final_samples.png``,
   ``fid.png`` (each study names them after its paper's figures, :class:`FigureTitles`);
@@ -22,23 +25,99 @@ from studies.strokes.bench import StrokeBench
 KVG_CREDIT = ("Real strokes: KanjiVG (https://kanjivg.tagaini.net), (c) Ulrich Apel, "
               "CC BY-SA 3.0, from the `kanjivg` package.")
 STAGES = ("early", "middle", "final")
+GOALS = {"fid_over_floor": 3.0, "variety": 0.7, "direction": 0.9}  # issue 20's goals (max, min, min)
+
+COLUMNS = (
+    "Every score is of the *kept* generator (`chosen_epoch`, `chosen_generator`: G or its moving average "
+    "EMA), chosen by the lowest FID against the *validation* real strokes (or the last epoch's with "
+    "`select = final`); the held-out real strokes below decide nothing.  `fid`: FID of `n_eval` written "
+    "against as many held-out real strokes of the type in the judge's feature space (lower is better; "
+    "`fid_untrained` and `fid_last_epoch` beside it); `fid_real_vs_real`: real against real, the floor; "
+    "`fid_over_floor` their ratio.  `accuracy`: fraction the judge classifies as their type; `empty`: "
+    "fraction with no ink.  `variety`: mean pairwise distance of the written strokes in the judge's "
+    "feature space over that of as many held-out real strokes (real strokes ~1, one stroke for every "
+    "noise 0); `distinct_of_64`: pixel-distinct images among 64 (paper 001's claim).  `thickness_ratio`: "
+    "how much the brush width varies along a stroke (mean coefficient of variation of the footprint "
+    "radius along the pen-down path) over the real strokes'; `thickness_r`: correlation of the mean "
+    "width profile along the stroke with the real strokes' (1: thick and thin in the same places).  "
+    "`direction`: fraction written in KanjiVG's point order (nearer the type's mean human centreline "
+    "forwards than reversed; real strokes 1.0).  `d_written_final`/`d_real_final`: D's mean output over "
+    "the last 5% of epochs.")
 
 
-def scores(cfg, bench: StrokeBench, r: dict, direction: str) -> dict:
-    """One type's summary columns from ``fid_untrained`` to ``d_real_final``, then the final
-    strokes' fraction in the human direction under the name ``direction``."""
-    st, hist = r["stage_at"], r["history"]
-    at = {c["iteration"]: c for c in r["checkpoints"]}
-    final = at[st["final"]]
+def lever_line(cfg) -> str:
+    """The report's line on the levers of ours and the model selection."""
+    return (f"Levers (0 = the paper): minibatch discrimination kernels {cfg.minibatch_kernels}, entropy reward "
+            f"{cfg.diversity:g}, start reward {cfg.direction:g}, EMA decay {cfg.ema:g}; baseline `{cfg.baseline}`; "
+            f"kept generator: `select = {cfg.select}`.")
+
+
+def scores(cfg, bench: StrokeBench, r: dict) -> dict:
+    """One type's summary columns: the kept generator (``chosen_epoch``, ``chosen_generator``)
+    and its held-out scores, with FID untrained and at the last epoch beside them; D's outputs
+    at the end of training."""
+    hist = r["history"]
+    rows = r["checkpoints"]
+    c = r["chosen"]
+    kept = next(x for x in rows if x["iteration"] == c["iteration"] and x["generator"] == c["generator"])
+    last = max(x["iteration"] for x in rows)
+    final = next(x for x in rows if x["iteration"] == last and x["generator"] == c["generator"])
+    floor = bench.real_floor(r["name"], cfg.n_eval)
     tail = max(1, len(hist["d_fake"]) // 20)  # D's outputs: the mean over the last 5% of epochs
     return {
-        "fid_untrained": at[0]["fid"], "fid_early": at[st["early"]]["fid"], "fid_middle": at[st["middle"]]["fid"],
-        "fid_final": final["fid"], "fid_real_vs_real": bench.real_floor(r["name"], cfg.n_eval),
-        "kid_final": final["kid"], "accuracy_final": final["accuracy"], "empty_final": final["empty"],
+        "chosen_epoch": c["iteration"], "chosen_generator": c["generator"],
+        "fid_untrained": rows[0]["fid"], "fid_last_epoch": final["fid"], "fid": kept["fid"],
+        "fid_real_vs_real": floor, "fid_over_floor": kept["fid"] / floor,
+        "kid": bench.kid(r["name"], r["kept"].images, r["reference"]),
+        "accuracy": kept["accuracy"], "empty": kept["empty"],
+        "variety": kept["variety"], "distinct_of_64": kept["distinct_of_64"],
+        "thickness_ratio": kept["thickness_ratio"], "thickness_r": kept["thickness_r"],
+        "direction": kept["direction"],
         "d_written_final": float(np.mean(hist["d_fake"][-tail:])),
         "d_real_final": float(np.mean(hist["d_real"][-tail:])),
-        direction: final["direction"],
     }
+
+
+def goals(summary: list[dict], direction: bool) -> dict:
+    """Issue 20's goals per type, judged from the measured summary: FID within 3x the
+    real-vs-real floor, variety at least 0.7 of the real strokes', and (``direction``) at
+    least 0.9 written in KanjiVG's point order."""
+    out = {}
+    for s in summary:
+        g = {"fid_over_floor": bool(s["fid_over_floor"] <= GOALS["fid_over_floor"]),
+             "variety": bool(s["variety"] >= GOALS["variety"])}
+        if direction:
+            g["direction"] = bool(s["direction"] >= GOALS["direction"])
+        out[s["stroke_type"]] = g
+    return out
+
+
+def goals_markdown(summary: list[dict], met: dict) -> str:
+    keys = list(next(iter(met.values())))
+    rows = [[s["stroke_type"]] + [f"{s[k]:.2f} {'yes' if met[s['stroke_type']][k] else '**no**'}" for k in keys]
+            for s in summary]
+    heads = {"fid_over_floor": "FID / floor (<= 3)", "variety": "variety (>= 0.7)", "direction": "direction (>= 0.9)"}
+    return markdown_table(["stroke type"] + [heads[k] for k in keys], rows)
+
+
+def selection_table(results: list[dict]) -> list[dict]:
+    """What the kept generator gains, per type, from the same run's checkpoints: held-out FID of
+    G and of its moving average at the last epoch and at their best validation checkpoint."""
+    out = []
+    for r in results:
+        row = {"stroke_type": r["name"]}
+        rows = r["checkpoints"]
+        last = max(x["iteration"] for x in rows)
+        for label in dict.fromkeys(x["generator"] for x in rows):
+            mine = [x for x in rows if x["generator"] == label]
+            best = min(mine, key=lambda x: x["val_fid"])  # first of the lowest, as Selection
+            row[f"{label}_last"] = next(x["fid"] for x in mine if x["iteration"] == last)
+            row[f"{label}_best_val"] = best["fid"]
+            row[f"{label}_best_val_epoch"] = best["iteration"]
+        row["kept"] = next(x["fid"] for x in rows if x["iteration"] == r["chosen"]["iteration"]
+                           and x["generator"] == r["chosen"]["generator"])
+        out.append(row)
+    return out
 
 
 # --------------------------------------------------------------------------- figures and tables
@@ -115,19 +194,36 @@ def save_discriminator_curves(path: Path, history: dict[str, dict[str, list]], t
     return save_figure(fig, path)
 
 
-def save_fid_curves(path: Path, checkpoints: dict[str, list[dict]], floors: dict[str, float], title: str) -> Path:
+def save_fid_curves(path: Path, results: list[dict], floors: dict[str, float], title: str) -> Path:
+    """FID over training per type: held out (left; G solid, its moving average dashed, the
+    real-vs-real floor dotted, the kept generator starred) and validation (right: what model
+    selection reads)."""
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(6.5, 4.2))
-    for name, rows in checkpoints.items():
-        line, = ax.plot([r["iteration"] for r in rows], [r["fid"] for r in rows], marker="o", ms=3,
-                        label=name.replace("_", " "))
-        ax.axhline(floors[name], color=line.get_color(), lw=0.7, ls=":")
-    ax.set_yscale("log")
-    ax.set_xlabel("epoch")
-    ax.set_ylabel("FID vs held-out real strokes")
-    ax.set_title(title + " (dotted: real vs real)", fontsize=10)
-    ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=7)
+    fig, (a, b) = plt.subplots(1, 2, figsize=(12, 4.4))
+    for r in results:
+        name = r["name"]
+        color = None
+        for label in dict.fromkeys(x["generator"] for x in r["checkpoints"]):
+            rows = [x for x in r["checkpoints"] if x["generator"] == label]
+            ls = "-" if label == "G" else "--"
+            tag = name.replace("_", " ") + ("" if label == "G" else f" ({label})")
+            line, = a.plot([x["iteration"] for x in rows], [x["fid"] for x in rows], ls=ls, marker="o", ms=2,
+                           color=color, label=tag)
+            color = line.get_color()
+            b.plot([x["iteration"] for x in rows], [x["val_fid"] for x in rows], ls=ls, marker="o", ms=2, color=color)
+        a.axhline(floors[name], color=color, lw=0.7, ls=":")
+        c = r["chosen"]
+        kept = next(x for x in r["checkpoints"] if x["iteration"] == c["iteration"] and x["generator"] == c["generator"])
+        a.plot([c["iteration"]], [kept["fid"]], marker="*", ms=13, color=color, mec="k", ls="none")
+        b.plot([c["iteration"]], [c["val_fid"]], marker="*", ms=13, color=color, mec="k", ls="none")
+    for ax, t in ((a, "held-out FID (dotted: real vs real; star: kept)"),
+                  (b, "validation FID (model selection; star: kept)")):
+        ax.set_yscale("log")
+        ax.set_xlabel("epoch")
+        ax.set_title(t, fontsize=9)
+        ax.grid(alpha=0.3, which="both")
+    a.legend(fontsize=6)
+    fig.suptitle(title, fontsize=11)
     fig.tight_layout()
     return save_figure(fig, path)
 
@@ -136,7 +232,7 @@ def write_tables(out: Path, summary: list[dict], checkpoints: dict[str, list[dic
                  history: dict[str, dict[str, list]]) -> None:
     cols = list(summary[0])
     write_csv(out / "summary.csv", cols, [[r[c] for c in cols] for r in summary])
-    keys = ["iteration", "fid", "kid", "accuracy", "empty", "direction"]
+    keys = list(next(iter(checkpoints.values()))[0])
     rows = [[name] + [r[k] for k in keys] for name, rs in checkpoints.items() for r in rs]
     write_csv(out / "checkpoints.csv", ["stroke_type"] + keys, rows)
     hrows = []
@@ -179,28 +275,37 @@ def save_common_figures(out: Path, bench: StrokeBench, results: list[dict], summ
     save_panels(out / "stages.png", {r["name"]: np.stack([r["stages"][s].images[:9, 0] for s in STAGES])
                                      for r in results}, titles.stages)
     save_discriminator_curves(out / "discriminator.png", hist, titles.discriminator, titles.d_loss)
-    panels = {r["name"]: np.stack([bench.test.of(r["name"]).images[:10, 0], r["final"].images[:10, 0]])
+    panels = {r["name"]: np.stack([bench.test.of(r["name"]).images[:10, 0], r["kept"].images[:10, 0]])
               for r in results}
     save_panels(out / "final_samples.png", panels, titles.final_samples)
-    save_fid_curves(out / "fid.png", checks, {s["stroke_type"]: s["fid_real_vs_real"] for s in summary},
-                    "FID of written strokes")
+    save_fid_curves(out / "fid.png", results, {s["stroke_type"]: s["fid_real_vs_real"] for s in summary},
+                    "FID of written strokes over training")
 
 
 def mean_accuracy(summary: list[dict]) -> float:
-    return float(np.mean([s["accuracy_final"] for s in summary]))
+    return float(np.mean([s["accuracy"] for s in summary]))
 
 
-def findings(cfg, bench: StrokeBench, summary: list[dict], wall: float, **extra) -> dict:
-    """What ``findings.json`` holds: the summary, the mean final accuracy, ``extra``, the judge's
-    accuracy on real strokes, the wall time and the settings."""
-    return {"summary": summary, "mean_accuracy_final": mean_accuracy(summary), **extra,
-            "judge_accuracy_real": bench.judge_accuracy(), "wall_seconds": wall, "config": cfg.settings()}
+def findings(cfg, bench: StrokeBench, summary: list[dict], results: list[dict], wall: float, cpu: float,
+             direction_goal: bool) -> dict:
+    """What ``findings.json`` holds: the summary, issue 20's goals per type, what selection gains
+    (:func:`selection_table`), the mean accuracy, the judge's accuracy on real strokes, the wall
+    and CPU time and the settings."""
+    return {"summary": summary, "goals": goals(summary, direction_goal), "selection": selection_table(results),
+            "mean_accuracy": mean_accuracy(summary), "judge_accuracy_real": bench.judge_accuracy(),
+            "wall_seconds": wall, "cpu_seconds": cpu, "config": cfg.settings()}
 
 
 def write_report(out: Path, found: dict, head: list[str], closing: str, figures: list[str], notes: str) -> dict:
     """``report.md`` (``head``, the summary table, ``closing``, the ``figures`` by file stem,
     ``notes``, KanjiVG's credit) and ``findings.json``; returns ``found``."""
-    lines = head + [summary_markdown(found["summary"]), "", closing, ""]
+    lines = head + [summary_markdown(found["summary"]), "", closing, "",
+                    "Issue 20's goals per type (measured above):", "",
+                    goals_markdown(found["summary"], found["goals"]), "",
+                    "What model selection gains: held-out FID of G (and of its moving average, EMA) at the last "
+                    "epoch and at the checkpoint of lowest validation FID (its epoch), and of the generator kept:", "",
+                    markdown_table(list(found["selection"][0]), [list(r.values()) for r in found["selection"]],
+                                   digits=1), ""]
     for stem in figures:
         lines += [f"![{stem.replace('_', ' ')}]({stem}.png)", ""]
     lines += [notes, "", KVG_CREDIT, ""]

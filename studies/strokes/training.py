@@ -4,9 +4,12 @@ at a time, evaluated at checkpoints.
 * :class:`PrefixWriter` and :func:`make_robot`: the robot, a writer for any number of points;
 * :func:`stage_points` and :func:`stages`: when the written strokes are evaluated, and which of
   those evaluations are the papers' early, middle and final stages;
+* :class:`Selection`: which generator a study keeps (the lowest validation FID, or the last);
 * :func:`train_stroke_type`: one learner (:mod:`hitl.strokes`) trained on one type: per epoch
   ``g_steps`` g-steps and ``d_steps`` d-steps on real strokes drawn from the bench, the written
-  strokes scored at every checkpoint (FID, KID, judge accuracy, writing direction);
+  strokes of G (and of its moving average) scored at every checkpoint: the validation FID that
+  selection reads, and the held-out scores the report gives (FID, KID, judge accuracy, variety,
+  thickness, writing direction);
 * :func:`train_types`: every type in order under one progress bar.
 """
 from __future__ import annotations
@@ -19,7 +22,7 @@ import torch
 from sim.config import ConfigError
 from sim.seeding import stream_seed, torch_generator
 from sim.writers import make_writer
-from studies.strokes.bench import StrokeBench, direction_fraction
+from studies.strokes.bench import StrokeBench
 
 HISTORY = ("iteration", "d_loss", "d_real", "d_fake", "reward")  # history.csv's columns, per epoch
 
@@ -76,18 +79,57 @@ def stages(epochs: int, checkpoints: int) -> dict[str, int]:
     return {"early": pts[0], "middle": mid, "final": pts[-1]}
 
 
-def train_stroke_type(cfg, bench: StrokeBench, name: str, make_learner, bar=None, extras=None) -> dict:
+SELECTIONS = ("validation", "final")
+
+
+class Selection:
+    """Which generator a study keeps: model selection on the validation split.
+
+    ``"validation"``: of every checkpoint's generators (G, and its moving average when the
+    learner keeps one) the one with the lowest validation FID (:meth:`StrokeBench.validate`; the
+    first on a tie); ``"final"``: the papers' choice, the last epoch's generator (its moving
+    average when there is one).  :meth:`offer` sees a candidate's validation FID and nothing
+    else, so the held-out strokes cannot sway the choice."""
+
+    def __init__(self, mode: str, last_iteration: int, averaged: bool):
+        if mode not in SELECTIONS:
+            raise ConfigError(f"select must be one of {', '.join(SELECTIONS)}; got {mode!r}")
+        self.mode, self.last, self.final_label = mode, last_iteration, "EMA" if averaged else "G"
+        self.best = None  # (validation FID, iteration, generator)
+
+    def offer(self, iteration: int, generator: str, val_fid: float) -> bool:
+        """Whether this candidate is the one kept so far."""
+        if self.mode == "final":
+            keep = iteration == self.last and generator == self.final_label
+        else:
+            keep = self.best is None or val_fid < self.best[0]
+        if keep:
+            self.best = (val_fid, iteration, generator)
+        return keep
+
+    @property
+    def chosen(self) -> dict:
+        val, it, label = self.best
+        return {"iteration": it, "generator": label, "val_fid": val}
+
+
+def train_stroke_type(cfg, bench: StrokeBench, name: str, make_learner, bar=None, measures=None) -> dict:
     """Algorithm 1 (papers 001 and 002) for the stroke type ``name``, evaluated at the checkpoints.
 
     ``make_learner(seed)`` builds the learner (a :class:`hitl.strokes.adversarial.AdversarialLearner`)
     from its seed; ``cfg`` is a :class:`~studies.strokes.config.StrokeStudyConfig`.  Every random
     stream is :func:`sim.seeding.stream_seed`'s of ``(cfg.seed, name, role)``, so a type's numbers
-    are the same whether or not the other types are run.  Every checkpoint writes the same
-    ``cfg.n_eval`` strokes' worth of noise (its own stream, never the training one).
+    are the same whether or not the other types are run.  At every checkpoint each of the
+    learner's generators (G and its moving average) writes the same noise: strokes for the
+    validation FID (stream ``"validation"``), which :class:`Selection` reads, and ``cfg.n_eval``
+    strokes (stream ``"evaluation"``) scored against the held-out real strokes for the report
+    (``measures(learner, net)``'s entries too, if given).
 
-    Returns the type's history (per epoch), checkpoints (scores), the written strokes
-    (:class:`~hitl.strokes.adversarial.Written`) at each stage and ``final`` (the final stage's),
-    and ``extras(learner)``'s entries, if given, measured on the trained learner."""
+    Returns the type's history (per epoch), checkpoints (one row per checkpoint and generator),
+    ``chosen`` (the kept generator's iteration, name and validation FID) and its strokes
+    ``kept`` (:class:`~hitl.strokes.adversarial.Written`), the strokes of the kept generator's
+    kind at each stage (``stages``) and ``final`` (the last epoch's), and ``reference``, the seed
+    of the held-out strokes it was scored against."""
     learner = make_learner(stream_seed(cfg.seed, name, "learner"))
     real = torch.as_tensor(bench.real(name))
     pick = torch_generator(cfg.seed, name, "real batches")  # which real images each d-step sees
@@ -95,18 +137,24 @@ def train_stroke_type(cfg, bench: StrokeBench, name: str, make_learner, bar=None
     epochs = cfg.epochs_for(name)
     marks = set(stage_points(epochs, cfg.checkpoints))
     at = stages(epochs, cfg.checkpoints)
+    select = Selection(cfg.select, epochs, "EMA" in learner.generators())
     hist = {k: [] for k in HISTORY}
-    checks, kept = [], {}
+    checks, staged, kept = [], {}, None
     t0 = time.time()
     for it in range(epochs + 1):
         if it in marks:
-            ev = torch_generator(cfg.seed, name, "evaluation")  # the same noise at every checkpoint
-            written = learner.generate(cfg.n_eval, gen=ev)
-            row = {"iteration": it, **bench.evaluate(name, written.images, seed=reference)}
-            row["direction"] = direction_fraction(written.points, bench.human_starts[name])
-            checks.append(row)
-            if it in at.values():
-                kept[it] = written
+            for label, net in learner.generators().items():
+                val = learner.generate(bench.n_validation(name), gen=torch_generator(cfg.seed, name, "validation"),
+                                       net=net)
+                val_fid = bench.validate(name, val.images)
+                written = learner.generate(cfg.n_eval, gen=torch_generator(cfg.seed, name, "evaluation"), net=net)
+                row = {"iteration": it, "generator": label, "val_fid": val_fid,
+                       **bench.evaluate(name, written, seed=reference), **(measures(learner, net) if measures else {})}
+                checks.append(row)
+                if select.offer(it, label, val_fid):
+                    kept = written
+                if it in at.values():
+                    staged[it, label] = written
         if it == epochs:
             break
         for _ in range(cfg.g_steps):
@@ -119,10 +167,11 @@ def train_stroke_type(cfg, bench: StrokeBench, name: str, make_learner, bar=None
                 hist[k].append(v)
         if bar is not None:
             bar.update(1)
-    written = {s: kept[it] for s, it in at.items()}
+    chosen = select.chosen
+    written = {s: staged[it, chosen["generator"]] for s, it in at.items()}
     return {"name": name, "epochs": epochs, "history": hist, "checkpoints": checks, "stage_at": at,
-            "stages": written, "final": written["final"], "seconds": time.time() - t0,
-            **(extras(learner) if extras else {})}
+            "stages": written, "final": written["final"], "chosen": chosen, "kept": kept, "reference": reference,
+            "seconds": time.time() - t0}
 
 
 def train_types(cfg, train_one, desc: str, close) -> list[dict]:

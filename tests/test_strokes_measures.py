@@ -1,0 +1,200 @@
+"""Issue 20's measures and levers: variety, thickness, writing direction, model selection on the
+validation split, minibatch discrimination, the entropy and start rewards, G's moving average."""
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from hitl.strokes.adversarial import MinibatchDiscrimination, Written, start_reward
+from hitl.strokes.gan import GanHyper, StrokeGAN
+from sim.fast_writer import FastWriter
+from sim.strokes.dataset import StrokeSet
+from studies.strokes import gan as gan_study
+from studies.strokes import lstm as lstm_study
+from studies.strokes.bench import prepare, real_tip_paths
+from studies.strokes.measures import (direction_agreement, direction_fraction, distinct, thickness_profiles,
+                                      thickness_variation, variety)
+from studies.strokes.training import Selection
+
+
+@pytest.fixture(scope="module")
+def bench():
+    torch.set_num_threads(1)
+    return prepare(per_type=400, seed=0, judge_seed=202, judge_epochs=8)
+
+
+def _points(strokes: StrokeSet, n: int = 32) -> np.ndarray:
+    """``n`` waypoints along each real centreline, in writing order, pen down."""
+    idx = np.linspace(0, strokes.centrelines.shape[1] - 1, n).round().astype(int)
+    way = strokes.centrelines[:, idx]
+    return np.concatenate([way, np.full(way.shape[:2] + (1,), 2.0, np.float32)], -1)
+
+
+def _collapsed_gan(seed: int = 0) -> StrokeGAN:
+    """A generator that ignores its noise: every softmax puts almost all its mass on one
+    position (five points along a horizontal) and one width."""
+    gan = StrokeGAN(FastWriter(n_points=5).write, seed=seed)
+    with torch.no_grad():
+        gan.G.out.weight.zero_()
+        gan.G.out.bias.zero_()
+        gan.G.out.bias[torch.arange(5) * 784 + 14 * 28 + torch.arange(4, 25, 5)] = 40.0
+        gan.G.out.bias[784 * 5 + torch.arange(5) * 20 + 9] = 40.0
+    return gan
+
+
+# ------------------------------------------------------------------ direction
+
+
+def test_direction_agreement_of_kanjivg_strokes_is_one_and_of_reversed_strokes_zero(bench):
+    """Every type's held-out strokes, measured against the training strokes."""
+    for name in bench.data.names:
+        held = bench.test.of(name)
+        for n in (32, 5):  # the whole centreline, and five waypoints along it
+            pts = _points(held, n)
+            assert direction_fraction(pts, bench.human_paths[name]) == 1.0, (name, n)
+            assert direction_fraction(pts[:, ::-1], bench.human_paths[name]) == 0.0, (name, n)
+
+
+def test_strokes_without_a_direction_are_left_out():
+    template = np.stack([np.linspace(4, 24, 16), np.full(16, 14.0)], 1)[None]  # one human stroke
+    pts = np.array([[[5, 5, 0], [9, 9, 2], [9, 9, 0]],  # one pen-down point
+                    [[5, 5, 1], [5, 5, 1], [5, 5, 1]],  # all in one place
+                    [[20, 9, 1], [5, 9, 1], [5, 9, 0]]], np.float32)  # right to left
+    agree, valid = direction_agreement(pts, template)
+    assert valid.tolist() == [False, False, True] and not agree[2]
+    assert np.isnan(direction_fraction(pts[:2], template))
+
+
+def test_the_start_reward_pays_for_starting_where_people_do(bench):
+    for name in bench.data.names:
+        pts = _points(bench.test.of(name), 5)
+        assert start_reward(pts, bench.human_starts[name]).mean() > 0.97, name
+        assert start_reward(pts[:, ::-1], bench.human_starts[name]).mean() < 0.03, name
+
+
+# ------------------------------------------------------------------ variety
+
+
+def test_variety_of_real_strokes_is_near_one_and_of_a_collapsed_generator_near_zero(bench):
+    for name in ("horizontal", "right_falling", "vertical_turn_right_hook"):
+        held = bench.test.of(name).images
+        real = bench.train.of(name).images[:len(held)]
+        v = variety(bench.features(real), bench.features(held))
+        assert 0.85 < v < 1.15, (name, v)
+    held = bench.test.of("horizontal").images
+    written = _collapsed_gan().generate(len(held), gen=torch.Generator().manual_seed(0))
+    assert variety(bench.features(written.images), bench.features(held)) < 0.01
+    assert distinct(written.images) == 1 and distinct(held) == 64
+    # the same measure through the bench, as the studies report it
+    assert bench.evaluate("horizontal", written)["variety"] < 0.01
+
+
+def test_variety_compares_equal_counts():
+    with pytest.raises(ValueError, match="equal counts"):
+        variety(np.zeros((5, 3)), np.zeros((6, 3)))
+
+
+# ------------------------------------------------------------------ thickness
+
+
+def test_thickness_of_real_strokes_varies_like_the_real_ones_and_a_flat_stroke_does_not(bench):
+    held = bench.test.of("right_falling")
+    prof, valid = thickness_profiles(real_tip_paths(held))
+    assert valid.all()
+    same = thickness_variation(prof, prof)
+    assert same["ratio"] == pytest.approx(1.0) and same["profile_r"] == pytest.approx(1.0)
+    assert prof.mean(0).argmax() >= 6  # the right-falling stroke swells into its foot
+    flat = real_tip_paths(held).copy()
+    flat[..., 2] = 2.0
+    fp, _ = thickness_profiles(flat)
+    t = thickness_variation(fp, prof)
+    assert t["cv"] == pytest.approx(0.0, abs=1e-9) and t["ratio"] == pytest.approx(0.0, abs=1e-9)
+    assert np.isnan(t["profile_r"])  # a flat profile has no shape to correlate
+    lifted = np.array([[[4, 4, -1.0], [20, 4, -1.0]]], np.float32)
+    assert not thickness_profiles(lifted)[1].any()  # never on the board: no profile
+
+
+# ------------------------------------------------------------------ model selection
+
+
+def test_selection_keeps_the_lowest_validation_fid_or_the_last_generator():
+    offers = [(0, "G", 9.0), (0, "EMA", 9.0), (5, "G", 4.0), (5, "EMA", 3.0), (10, "G", 3.0), (10, "EMA", 6.0)]
+    best, final = Selection("validation", 10, True), Selection("final", 10, True)
+    for o in offers:
+        best.offer(*o)
+        final.offer(*o)
+    assert best.chosen == {"iteration": 5, "generator": "EMA", "val_fid": 3.0}  # the first of the lowest
+    assert final.chosen["iteration"] == 10 and final.chosen["generator"] == "EMA"
+    plain = Selection("final", 10, False)
+    plain.offer(10, "G", 8.0)
+    assert plain.chosen["generator"] == "G"
+
+
+def test_model_selection_never_reads_the_held_out_split(bench):
+    """Train twice, the second time with every held-out image replaced by noise: the same
+    generator is kept (its epoch, kind and strokes), though every held-out score changed."""
+    cfg = gan_study.StrokesGanConfig(types="horizontal", epochs=40, checkpoints=4, n_eval=40, ema=0.9,
+                                     select="validation", progress=False)
+    write = FastWriter(n_points=5).write
+    a = gan_study.train_type(cfg, bench, "horizontal", write)
+    t = bench.test
+    noise = np.random.default_rng(0).random(t.images.shape).astype(np.float32)
+    poisoned = dataclasses.replace(bench, test=dataclasses.replace(t, images=noise), _cache={})
+    b = gan_study.train_type(cfg, poisoned, "horizontal", write)
+    assert a["chosen"] == b["chosen"]
+    np.testing.assert_array_equal(a["kept"].points, b["kept"].points)
+    assert [r["val_fid"] for r in a["checkpoints"]] == [r["val_fid"] for r in b["checkpoints"]]
+    assert all(x["fid"] != y["fid"] for x, y in zip(a["checkpoints"], b["checkpoints"]))
+    assert a["chosen"]["val_fid"] == min(r["val_fid"] for r in a["checkpoints"])
+    assert {r["generator"] for r in a["checkpoints"]} == {"G", "EMA"}
+
+
+# ------------------------------------------------------------------ the levers
+
+
+def test_minibatch_discrimination_sees_copies_in_the_batch():
+    layer = MinibatchDiscrimination(8, kernels=3, dims=4)
+    copies = torch.ones(6, 8)
+    apart = torch.arange(6.0)[:, None] * 100 * torch.ones(6, 8)
+    o_copies, o_apart = layer(copies)[:, 8:], layer(apart)[:, 8:]
+    torch.testing.assert_close(o_copies, torch.full((6, 3), 5.0))  # 5 identical neighbours each
+    assert o_apart.max() < 1e-3
+    torch.testing.assert_close(layer(copies)[:, :8], copies)  # the features pass through
+    d = StrokeGAN(FastWriter(n_points=5).write, GanHyper(minibatch_kernels=3), seed=0).D
+    assert d(torch.zeros(4, 1, 28, 28)).shape == (4,) and d.fc2.in_features == 128 + 3
+
+
+def test_the_entropy_reward_favours_the_stroke_unlike_the_others():
+    gan = StrokeGAN(FastWriter(n_points=5).write, GanHyper(diversity=1.0), seed=0)
+    with torch.no_grad():
+        for p in gan.D.parameters():
+            p.zero_()  # D gives every stroke the same reward: only the entropy reward is left
+    images = np.zeros((8, 1, 28, 28), np.float32)
+    images[:, 0, 14, 4:24] = 1.0  # seven copies of one horizontal bar ...
+    images[3, 0] = 0.0
+    images[3, 0, 4:24, 14] = 1.0  # ... and one vertical bar
+    total, r_d = gan.rewards(Written(np.zeros((8, 5, 3), np.float32), images, np.zeros((8, 5, 3), np.float32)))
+    assert int(total.argmax()) == 3 and float(r_d.std()) == 0.0
+
+
+def test_the_moving_average_of_g_follows_eq_lerp():
+    gan = StrokeGAN(FastWriter(n_points=5).write, GanHyper(ema=0.75), seed=0)
+    before = [p.detach().clone() for p in gan.G.parameters()]
+    gan.g_step()
+    for avg, old, new in zip(gan.G_ema.parameters(), before, gan.G.parameters()):
+        torch.testing.assert_close(avg, 0.75 * old + 0.25 * new.detach())
+    assert set(gan.generators()) == {"G", "EMA"}
+    assert set(StrokeGAN(FastWriter(n_points=5).write, seed=0).generators()) == {"G"}
+
+
+def test_the_papers_are_one_option_away():
+    for cls, extra in ((gan_study.StrokesGanConfig, {"entropy_bonus": 0.3}),
+                       (lstm_study.StrokesLstmConfig, {"step_noise": 8})):
+        cfg = cls(paper=True, minibatch_kernels=8, diversity=1.0, direction=1.0, ema=0.9, select="validation",
+                  **extra)
+        assert (cfg.minibatch_kernels, cfg.diversity, cfg.direction, cfg.ema) == (0, 0.0, 0.0, 0.0)
+        assert cfg.select == "final" and cfg.baseline == "none"
+        assert all(getattr(cfg, k) == 0 for k in extra)
+    with pytest.raises(gan_study.ConfigError, match="ema"):
+        gan_study.StrokesGanConfig(ema=1.5)
