@@ -178,7 +178,7 @@ def test_study_runs_end_to_end_and_writes_its_report(bench, tmp_path, monkeypatc
     assert s["epochs"] == 8 and s["chosen_generator"] in ("G", "EMA") and 0 <= s["chosen_epoch"] <= 8
     for key in ("variety", "distinct_of_64", "thickness_ratio", "thickness_r", "direction", "entropy_given_z"):
         assert key in s, key
-    assert set(found["goals"]["horizontal"]) == {"fid_over_floor", "variety"}
+    assert set(found["goals"]["horizontal"]) == {"fid_over_floor", "variety", "thickness"}
     assert {"G_last", "EMA_best_val", "kept"} <= set(found["selection"][0])
     assert found["cpu_seconds"] > 0
     assert "KanjiVG" in (tmp_path / "report.md").read_text()

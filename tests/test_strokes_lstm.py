@@ -52,7 +52,7 @@ def test_the_loop_closes_through_the_camera(bench):
         lp = 0
         for i in range(5):
             mean, h, c = gan.G.step(torch.as_tensor(r.inputs[:, i]), h, c)
-            lp = lp + gaussian_log_prob(torch.as_tensor(r.points[:, i]), mean, gan.hp.sigma)
+            lp = lp + gaussian_log_prob(torch.as_tensor(r.points[:, i]), mean, gan.std)
     torch.testing.assert_close(lp, r.log_prob)
 
 
@@ -84,7 +84,7 @@ def test_h0_comes_from_the_class_mean_image(bench):
 
 def test_gaussian_log_prob_is_eq3_with_identity_covariance():
     x, m = torch.randn(10, 3), torch.randn(10, 3)
-    for sigma in (1.0, 0.5):
+    for sigma in (1.0, 0.5, torch.tensor([1.0, 1.0, 0.15])):
         ref = torch.distributions.Normal(m, sigma).log_prob(x).sum(-1)
         torch.testing.assert_close(gaussian_log_prob(x, m, sigma), ref)
 
@@ -195,4 +195,4 @@ def test_study_runs_end_to_end_and_writes_its_report(bench, tmp_path, monkeypatc
     s = found["summary"]
     assert [r["loops_k"] for r in s] == [2, 5]
     assert all(0.0 <= r["direction"] <= 1.0 for r in s)
-    assert set(found["goals"]["long_left_falling"]) == {"fid_over_floor", "variety", "direction"}
+    assert set(found["goals"]["long_left_falling"]) == {"fid_over_floor", "variety", "thickness", "direction"}

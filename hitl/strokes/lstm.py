@@ -14,8 +14,11 @@ Generation module (section 2.2, Figure 2, eqs. 1-4, 9, 10, 16):
   reads ``M_i ~ t x N(x | mu, E)``, i.e. an identity covariance in the unit box, a standard
   deviation of 28 paper units, which would scatter every point across the whole frame; we read
   it as the mean scaled by ``t`` with the identity covariance in paper units (as paper 000's
-  ``Sigma = I``), ``M_i ~ N(t * mu_i, sigma^2 I)``, ``sigma = 1`` by default.  Raw samples are
-  clipped by the writer (DESIGN decision 1); the log-likelihood is that of the raw sample.
+  ``Sigma = I``), ``M_i ~ N(t * mu_i, diag(sigma, sigma, sigma_z)^2)``, ``sigma = sigma_z = 1``
+  by default.  ``sigma_z = sigma * t_z / 28`` reads eq. 4's ``t x`` as scaling the noise of every
+  coordinate alike (the press then jitters by the same fraction of its range as the position,
+  not by a quarter of it).  Raw samples are clipped by the writer (DESIGN decision 1); the
+  log-likelihood is that of the raw sample.
 * the robot writes ``M_0`` (a dot) at the first loop and the segment ``M_{i-1} -> M_i`` at each
   later one (eq. 9); the camera's image of the board is the next loop's input.  Here the robot
   is any writer (``write(points) -> WriteResult``) and the camera a
@@ -62,15 +65,16 @@ class LstmHyper(AdversarialHyper):
     hidden: int = 60  # LSTM hidden units (section 2.2)
     fc_hidden: int = 64  # width of f's first layer (eq. 2: "two-layer full connection")
     t: tuple[float, float, float] = (28.0, 28.0, 4.0)  # eq. 4: the maximum of (x, y, z)
-    sigma: float = 1.0  # std of the Gaussian in paper units (eq. 3, see module docstring)
+    sigma: float = 1.0  # std of x and y of the Gaussian in paper units (eq. 3, see module docstring)
+    sigma_z: float = 1.0  # std of the press z (pressure units)
     step_noise: int = 0  # fresh noise numbers appended to the input at each loop; 0 = the paper
     lr_g: float = 3e-4
     lr_d: float = 1e-4
 
     def __post_init__(self):
         super().__post_init__()
-        if self.sigma <= 0:
-            raise ValueError(f"sigma must be positive; got {self.sigma}")
+        if self.sigma <= 0 or self.sigma_z <= 0:
+            raise ValueError(f"sigma and sigma_z must be positive; got {self.sigma}, {self.sigma_z}")
         if self.step_noise < 0:
             raise ValueError(f"step_noise must be >= 0; got {self.step_noise}")
         self.check_positive("hidden", "fc_hidden")
@@ -130,14 +134,15 @@ class Rollout(Written):
 
     inputs: np.ndarray  # [B, k, 1, 28, 28] the LSTM's input at each loop: p_0 (blank) .. p_{k-1}
     frames: np.ndarray  # [B, k, 1, 28, 28] the loop camera's image after each loop: p_1 .. p_k
-    log_prob: torch.Tensor  # [B] sum over loops of log N(M_i | t mu_i, sigma^2 I) (eq. 13)
+    log_prob: torch.Tensor  # [B] sum over loops of log N(M_i | t mu_i, diag(std)^2) (eq. 13)
     step_noise: np.ndarray  # [B, k, step_noise] the noise appended to each loop's input (may be empty)
 
 
-def gaussian_log_prob(x: torch.Tensor, mean: torch.Tensor, sigma: float) -> torch.Tensor:
-    """Eq. 3 with covariance ``sigma^2 I``: log-density of ``x`` summed over its last axis."""
-    d = x.shape[-1]
-    return -0.5 * ((x - mean) ** 2).sum(-1) / sigma ** 2 - d * (math.log(sigma) + 0.5 * math.log(2 * math.pi))
+def gaussian_log_prob(x: torch.Tensor, mean: torch.Tensor, sigma) -> torch.Tensor:
+    """Eq. 3 with the diagonal covariance ``diag(sigma)^2`` (``sigma`` a number or one per
+    coordinate): log-density of ``x`` summed over its last axis."""
+    s = torch.as_tensor(sigma, dtype=x.dtype).expand(x.shape[-1])
+    return (-0.5 * ((x - mean) / s) ** 2 - torch.log(s) - 0.5 * math.log(2 * math.pi)).sum(-1)
 
 
 class StrokeLSTMGAN(AdversarialLearner):
@@ -156,6 +161,7 @@ class StrokeLSTMGAN(AdversarialLearner):
         self.k = k
         self.camera = camera or LoopCamera()
         self.mean_image = torch.as_tensor(np.asarray(mean_image, np.float32)).reshape(784)
+        self.std = torch.tensor([hp.sigma, hp.sigma, hp.sigma_z])  # of (x, y, z), eq. 3
         super().__init__(write, hp, seed, lambda: LstmGenerator(hp), CnnDiscriminator, human_start=human_start)
 
     def noise(self, n: int, gen: torch.Generator | None = None) -> torch.Tensor:
@@ -185,8 +191,8 @@ class StrokeLSTMGAN(AdversarialLearner):
                 mean, h, c = G.step(p, h, c, eps)
                 m = mean.detach().clone()
                 if not deterministic:
-                    m = m + self.hp.sigma * torch.randn(m.shape, generator=gen)
-                logp.append(gaussian_log_prob(m, mean, self.hp.sigma))
+                    m = m + self.std * torch.randn(m.shape, generator=gen)
+                logp.append(gaussian_log_prob(m, mean, self.std))
                 points.append(m.numpy())
                 res = self.write(np.stack(points, 1))  # eq. 9: M_0, or M_{i-1} -> M_i added
                 frame = self.camera(res.tip_paths)

@@ -14,12 +14,16 @@ the default here is a tenth of each but at least 800 (``epoch_scale = 0.1``, ``m
 800``: 7,050 epochs in all, 0.11 of the paper's), which runs in a few minutes on two CPU cores.
 ``--epoch_scale 1 --min_epochs 1`` is the paper's schedule.
 
-Report (``out/``): ``report.md``; ``summary.csv`` (per type: FID against held-out real strokes
-untrained / early / middle / final, the real-vs-real FID floor, KID, the fraction of final
-strokes the stroke-type judge classifies as their type, D's final output); ``checkpoints.csv``;
-``history.csv`` (D's loss and outputs per epoch); figures ``stages.png`` (Fig. 4: samples at the
-early, middle and final stage), ``discriminator.png`` (Fig. 6), ``final_samples.png`` (Fig. 7:
-final samples next to real ones), ``fid.png``.
+Report (``out/``): ``report.md``; ``summary.csv`` (per type, for the generator kept by model
+selection on the validation split: its epoch and kind, FID against held-out real strokes with
+the untrained and the last epoch's beside it, the real-vs-real floor, KID, judge accuracy,
+variety, distinct images of 64, thickness along the stroke, point order, G's entropy given z);
+``checkpoints.csv`` (every checkpoint, G and its moving average: validation and held-out
+scores); ``history.csv`` (D's loss and outputs per epoch); ``findings.json`` (the summary, issue
+20's goals per type, what selection gains, wall and CPU time, the settings); figures
+``stages.png`` (Fig. 4: samples at the early, middle and final stage), ``discriminator.png``
+(Fig. 6), ``final_samples.png`` (Fig. 7: the kept generator's strokes next to real ones),
+``fid.png`` (FID over training, held out and validation, the kept generator marked).
 """
 from __future__ import annotations
 

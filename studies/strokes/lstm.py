@@ -2,15 +2,18 @@
 
 ``python -m studies.strokes.lstm [--out runs/strokes_lstm] [--seed 0] [--writer fast|arm]``
 
-For each stroke type, one LSTM generator and one CNN discriminator (``hitl.strokes.lstm``) are
-trained by Algorithm 1 of paper 002: per epoch one g-step (``k`` loops of: the LSTM reads the
-image written so far, a point is drawn from the Gaussian around its output, the robot writes the
-segment to it, the camera images the board; then D scores the whole stroke and the
-log-likelihoods of the ``k`` points are pushed up in proportion, eqs. 13-15) and one d-step
-(eq. 12), in the loop both strokes studies share (``studies.strokes.training``).  ``k = 2``
-loops for the simple strokes, 5 for the complex ones (section 2.2; which is which is not listed
-in the paper: here the straight strokes horizontal, short left-falling and right-falling are
-simple, the turning or curving ones complex; ``--loops`` changes it).
+The stroke types are paper 002's (section 3.1 names five of its six: horizontal, short
+left-falling, right-falling, vertical-turn-right-hook, horizontal hook; KanjiVG has them all);
+``--types`` takes any of the seven of both papers.  For each stroke type, one LSTM generator and
+one CNN discriminator (``hitl.strokes.lstm``) are trained by Algorithm 1 of paper 002: per epoch
+one g-step (``k`` loops of: the LSTM reads the image written so far, a point is drawn from the
+Gaussian around its output, the robot writes the segment to it, the camera images the board;
+then D scores the whole stroke and the log-likelihoods of the ``k`` points are pushed up in
+proportion, eqs. 13-15) and one d-step (eq. 12), in the loop both strokes studies share
+(``studies.strokes.training``).  ``k = 2`` loops for the simple strokes, 5 for the complex ones
+(section 2.2; which is which is not listed in the paper: here the straight strokes horizontal,
+short left-falling and right-falling are simple, the turning or curving ones complex;
+``--loops`` changes it).
 
 The robot is the fast writer, or with ``--writer arm`` paper 002's 3-DOF arm in pybullet
 (closed-form inverse kinematics, eqs. 5-8, ``sim.kinematics``), which writes every loop's
@@ -20,12 +23,15 @@ Scale: paper 002 does not give its number of epochs (paper 001, its predecessor,
 18,000 per type); the default, 600 epochs per type at batch 64, runs in a few minutes on two CPU
 cores.
 
-Report (``out/``): ``report.md``; ``summary.csv`` (per type: FID untrained / early / middle /
-final against held-out real strokes, the real-vs-real floor, KID, the fraction of final strokes
-classified as their type, D's final outputs, and the fraction written in the human direction);
-``checkpoints.csv``; ``history.csv``; figures ``loops.png`` (Fig. 6: the image after each loop,
-early / middle / final stage), ``stages.png``, ``discriminator.png`` (Fig. 7),
-``final_samples.png`` (Fig. 8: ten final strokes per type next to real ones), ``fid.png``.
+Report (``out/``): ``report.md``; ``summary.csv`` (per type, for the generator kept by model
+selection on the validation split: its epoch and kind, FID against held-out real strokes with
+the untrained and the last epoch's beside it, the real-vs-real floor, KID, judge accuracy,
+variety, distinct images of 64, thickness along the stroke, the fraction written in KanjiVG's
+point order); ``checkpoints.csv``; ``history.csv``; ``findings.json`` (with issue 20's goals per
+type, what selection gains, wall and CPU time); figures ``loops.png`` (Fig. 6: the image after
+each loop, early / middle / final stage), ``stages.png``, ``discriminator.png`` (Fig. 7),
+``final_samples.png`` (Fig. 8: ten strokes of the kept generator per type next to real ones),
+``fid.png`` (FID over training, the kept generator marked).
 """
 from __future__ import annotations
 
@@ -80,7 +86,8 @@ class StrokesLstmConfig(StrokeStudyConfig):
     hidden: int = 60  # LSTM hidden units (section 2.2)
     fc_hidden: int = 64  # f's first layer (eq. 2)
     loops: str = DEFAULT_LOOPS  # k per type: 2 simple, 5 complex (section 2.2)
-    sigma: float = 1.0  # Gaussian std in paper units (eqs. 3-4, identity covariance)
+    sigma: float = 1.0  # Gaussian std of x and y in paper units (eqs. 3-4)
+    sigma_z: float = 1.0  # Gaussian std of the press z; sigma * t_z / 28 scales it like x and y (eq. 4's t)
     t_z: float = 4.0  # eq. 4's t = (28, 28, t_z): the largest brush press
     step_noise: int = 0  # noise numbers appended to the LSTM's input at every loop; 0 = the paper (c_0 only)
     lr_g: float = 3e-4
@@ -100,15 +107,16 @@ class StrokesLstmConfig(StrokeStudyConfig):
         if self.loop_view not in LoopCamera.VIEWS:
             raise ConfigError(f"loop_view must be one of {', '.join(LoopCamera.VIEWS)}; got {self.loop_view!r}")
         self.check_positive("hidden", "fc_hidden", "epochs")
-        if self.sigma <= 0 or self.t_z <= 0 or self.step_noise < 0:
-            raise ConfigError(f"sigma and t_z must be positive, step_noise >= 0; got {self.sigma}, {self.t_z}, "
-                              f"{self.step_noise}")
+        if self.sigma <= 0 or self.sigma_z <= 0 or self.t_z <= 0 or self.step_noise < 0:
+            raise ConfigError(f"sigma, sigma_z and t_z must be positive, step_noise >= 0; got {self.sigma}, "
+                              f"{self.sigma_z}, {self.t_z}, {self.step_noise}")
 
     def epochs_for(self, name: str) -> int:
         return self.epochs
 
     def hyper(self) -> LstmHyper:
         return LstmHyper(hidden=self.hidden, fc_hidden=self.fc_hidden, t=(28.0, 28.0, self.t_z), sigma=self.sigma,
+                         sigma_z=self.sigma_z,
                          step_noise=self.step_noise, lr_g=self.lr_g, lr_d=self.lr_d, **self.levers())
 
     def camera(self) -> LoopCamera:

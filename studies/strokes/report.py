@@ -25,7 +25,10 @@ from studies.strokes.bench import StrokeBench
 KVG_CREDIT = ("Real strokes: KanjiVG (https://kanjivg.tagaini.net), (c) Ulrich Apel, "
               "CC BY-SA 3.0, from the `kanjivg` package.")
 STAGES = ("early", "middle", "final")
-GOALS = {"fid_over_floor": 3.0, "variety": 0.7, "direction": 0.9}  # issue 20's goals (max, min, min)
+# issue 20's goals: FID at most 3x the floor, variety and thickness variation at least 0.7 of the
+# real strokes' (ours: the issue asks for thickness "that varies along a stroke where the real ones
+# do", which we read as 0.7 of the real variation, profile correlation at least 0.5), direction 0.9
+GOALS = {"fid_over_floor": 3.0, "variety": 0.7, "thickness_ratio": 0.7, "thickness_r": 0.5, "direction": 0.9}
 
 COLUMNS = (
     "Every score is of the *kept* generator (`chosen_epoch`, `chosen_generator`: G or its moving average "
@@ -79,13 +82,16 @@ def scores(cfg, bench: StrokeBench, r: dict) -> dict:
 
 
 def goals(summary: list[dict], direction: bool) -> dict:
-    """Issue 20's goals per type, judged from the measured summary: FID within 3x the
-    real-vs-real floor, variety at least 0.7 of the real strokes', and (``direction``) at
-    least 0.9 written in KanjiVG's point order."""
+    """Issue 20's goals per type (:data:`GOALS`), judged from the measured summary: FID within
+    3x the real-vs-real floor, variety at least 0.7 of the real strokes', thickness varying along
+    the stroke like the real strokes' (ratio and profile correlation), and (``direction``) at
+    least 0.9 written in KanjiVG's point order.  A NaN fails."""
     out = {}
     for s in summary:
         g = {"fid_over_floor": bool(s["fid_over_floor"] <= GOALS["fid_over_floor"]),
-             "variety": bool(s["variety"] >= GOALS["variety"])}
+             "variety": bool(s["variety"] >= GOALS["variety"]),
+             "thickness": bool(s["thickness_ratio"] >= GOALS["thickness_ratio"]
+                               and s["thickness_r"] >= GOALS["thickness_r"])}
         if direction:
             g["direction"] = bool(s["direction"] >= GOALS["direction"])
         out[s["stroke_type"]] = g
@@ -94,10 +100,15 @@ def goals(summary: list[dict], direction: bool) -> dict:
 
 def goals_markdown(summary: list[dict], met: dict) -> str:
     keys = list(next(iter(met.values())))
-    rows = [[s["stroke_type"]] + [f"{s[k]:.2f} {'yes' if met[s['stroke_type']][k] else '**no**'}" for k in keys]
-            for s in summary]
-    heads = {"fid_over_floor": "FID / floor (<= 3)", "variety": "variety (>= 0.7)", "direction": "direction (>= 0.9)"}
-    return markdown_table(["stroke type"] + [heads[k] for k in keys], rows)
+
+    def cell(s, k):
+        v = f"{s['thickness_ratio']:.2f} / {s['thickness_r']:.2f}" if k == "thickness" else f"{s[k]:.2f}"
+        return f"{v} {'yes' if met[s['stroke_type']][k] else '**no**'}"
+
+    heads = {"fid_over_floor": "FID / floor (<= 3)", "variety": "variety (>= 0.7)",
+             "thickness": "thickness ratio / r (>= 0.7 / 0.5)", "direction": "direction (>= 0.9)"}
+    return markdown_table(["stroke type"] + [heads[k] for k in keys], [[s["stroke_type"]] + [cell(s, k) for k in keys]
+                                                                       for s in summary])
 
 
 def selection_table(results: list[dict]) -> list[dict]:
