@@ -152,7 +152,8 @@ def test_same_seed_same_numbers(bench):
 @pytest.mark.parametrize("name", ["horizontal", "vertical_turn_right_hook"])
 def test_training_writes_strokes_of_the_target_type_and_fid_falls(bench, name):
     """Reduced Algorithm 1 (250 epochs at a higher learning rate than the study's default)."""
-    cfg = study.StrokesGanConfig(types=name, epochs=250, lr_g=1e-3, checkpoints=2, n_eval=100, progress=False)
+    cfg = study.StrokesGanConfig(types=name, epochs=250, lr_g=1e-3, checkpoints=2, n_eval=100, progress=False,
+                                 ema=0.0)  # G itself, no moving average
     r = study.train_type(cfg, bench, name, _write())
     first, last = r["checkpoints"][0], r["checkpoints"][-1]
     assert first["iteration"] == 0 and last["iteration"] == 250 and last["generator"] == "G"

@@ -158,7 +158,7 @@ def test_same_seed_same_numbers(bench):
 def test_training_writes_strokes_of_the_target_type_and_fid_falls(bench, name, k):
     """Reduced Algorithm 1 of paper 002 (200 epochs at a higher learning rate than the default)."""
     cfg = study.StrokesLstmConfig(types=name, epochs=200, lr_g=1e-3, lr_d=2e-4, checkpoints=2, n_eval=100,
-                                  progress=False)
+                                  progress=False, ema=0.0)  # G itself, no moving average
     assert cfg.loop_map[name] == k
     r = study.train_type(cfg, bench, name, make_robot("fast"))
     first, last = r["checkpoints"][0], r["checkpoints"][-1]

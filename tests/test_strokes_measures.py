@@ -87,7 +87,7 @@ def test_variety_of_real_strokes_is_near_one_and_of_a_collapsed_generator_near_z
     assert variety(bench.features(written.images), bench.features(held)) < 0.01
     assert distinct(written.images) == 1 and distinct(held) == 64
     # the same measure through the bench, as the studies report it
-    assert bench.evaluate("horizontal", written)["variety"] < 0.01
+    assert bench.measure("horizontal", written)["variety"] < 0.01
 
 
 def test_variety_compares_equal_counts():

@@ -7,10 +7,10 @@
   anything reads it); and the *judge*: a stroke-type classifier
   (``cached_classifier("stroke_type", ...)``, its own seed; DESIGN decision 8: never the
   learner's discriminator) whose penultimate features are FID's feature space, not Inception's.
-* :meth:`StrokeBench.evaluate`: FID and KID of written strokes against as many held-out real
-  strokes of their type, the fraction the judge classifies as their target type, and the
-  measures of :mod:`studies.strokes.measures` (variety, thickness along the stroke, writing
-  direction).
+* :meth:`StrokeBench.evaluate`: FID of written strokes against as many held-out real strokes of
+  their type and the fraction the judge classifies as their target type (every checkpoint);
+  :meth:`StrokeBench.measure`: KID and the measures of :mod:`studies.strokes.measures` (variety,
+  thickness along the stroke, writing direction) of the kept strokes.
 """
 from __future__ import annotations
 
@@ -81,29 +81,31 @@ class StrokeBench:
             return held
         return held.subset(np.sort(np.random.default_rng(seed).choice(len(held), n, replace=False)))
 
-    def evaluate(self, name: str, written: Written, seed: int = 0) -> dict:
-        """Scores of ``written`` against as many held-out real strokes of ``name``
-        (:meth:`held_out`): FID, judge accuracy, empty strokes, variety, distinct images of 64,
-        thickness along the stroke and writing direction.  (KID: :meth:`kid`.)"""
-        images = np.asarray(written.images)
+    def evaluate(self, name: str, images: np.ndarray, seed: int = 0) -> dict:
+        """What every checkpoint scores (cheap): FID of written strokes against as many held-out
+        real strokes of ``name`` (:meth:`held_out`), the judge's accuracy, empty strokes."""
+        images = np.asarray(images)
         n = len(images)
         fw = self.features(images)
-        fr, rp = self._reference(name, n, seed)
+        fr, _ = self._reference(name, n, seed)
         label = self.data.names.index(name)
         with torch.no_grad():  # the judge's class scores from the same features (fc2; dropout is off in eval)
             acc = float((self.judge.fc2(torch.as_tensor(fw, dtype=torch.float32)).argmax(-1) == label).float().mean())
         empty = float((images.reshape(n, -1).max(1) <= 0).mean())  # no ink on the board
+        return {"fid": fid(fw, fr), "accuracy": acc, "empty": empty}
+
+    def measure(self, name: str, written: Written, seed: int = 0) -> dict:
+        """What the kept strokes are measured by besides FID, against the same held-out strokes:
+        KID, variety, distinct images of 64, thickness along the stroke, writing direction."""
+        images = np.asarray(written.images)
+        fw = self.features(images)
+        fr, rp = self._reference(name, len(images), seed)
         wp, wv = thickness_profiles(written.tip_paths)
         thick = thickness_variation(wp[wv], rp)
-        return {"fid": fid(fw, fr), "accuracy": acc, "empty": empty,
-                "variety": variety(fw, fr), "distinct_of_64": distinct(images),
-                "thickness_cv": thick["cv"], "thickness_ratio": thick["ratio"], "thickness_r": thick["profile_r"],
+        return {"kid": kid(fw, fr, subset_size=min(100, len(images))), "variety": variety(fw, fr),
+                "distinct_of_64": distinct(images), "thickness_cv": thick["cv"],
+                "thickness_ratio": thick["ratio"], "thickness_r": thick["profile_r"],
                 "direction": direction_fraction(written.points, self.human_paths[name])}
-
-    def kid(self, name: str, images: np.ndarray, seed: int = 0) -> float:
-        """KID of written strokes against as many held-out real ones (:meth:`held_out`)."""
-        fr, _ = self._reference(name, len(images), seed)
-        return kid(self.features(images), fr, subset_size=min(100, len(images)))
 
     def _features(self, part: str, name: str) -> np.ndarray:
         key = (part, name)

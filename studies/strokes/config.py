@@ -25,10 +25,11 @@ LEVERS = ("minibatch_kernels", "minibatch_dims", "diversity", "diversity_k", "di
 class StrokeStudyConfig:
     """The settings of a strokes study that do not depend on the paper.
 
-    The levers against mode collapse and the model selection (``minibatch_kernels`` ...
-    ``select``) default to the papers' algorithm here; each study's config sets the defaults
-    its measurements support (the README's ablation tables); ``paper = True`` sets
-    :attr:`PAPER`, the papers' algorithm, whatever the other settings say."""
+    Model selection on the validation split over G and its moving average is on by default
+    (both studies measured better with it); the levers against mode collapse and the start
+    reward are off here, and each study's config turns on those its measurements support (the
+    README's ablation tables); ``paper = True`` sets :attr:`PAPER`, the papers' algorithm,
+    whatever the other settings say."""
 
     types: str = "paper"  # comma-separated stroke types, "paper" (the study's paper's set) or "all"
     N: int = 64  # strokes per g-step; fakes per d-step equal the real ones
@@ -40,11 +41,11 @@ class StrokeStudyConfig:
     diversity: float = 0.0  # weight of the kNN entropy reward (the numeral learner's); 0 = D's reward only
     diversity_k: int = 3
     direction: float = 0.0  # weight of the start reward (brush lands where people start); 0 = D's only
-    ema: float = 0.0  # decay of the moving average of G's weights; 0 = none
-    select: str = "final"  # which generator is kept: "validation" (lowest validation FID) or "final"
+    ema: float = 0.99  # decay of the moving average of G's weights (EMA, evaluated beside G); 0 = none
+    select: str = "validation"  # which generator is kept: "validation" (lowest validation FID) or "final"
     per_type: int = 800  # real strokes per type (paper 001: "more than 500"): 500 train, 100 validation, 200 held out
     n_eval: int = 200  # strokes written per checkpoint for FID/KID/accuracy (= held-out per type)
-    checkpoints: int = 8  # evaluations after the start, evenly spaced
+    checkpoints: int = 20  # evaluations after the start, evenly spaced (the candidates of model selection)
     writer: str = "fast"  # "fast" or "arm"
     data_seed: int = 0  # which KanjiVG strokes, their split and the judge: fixed across learner seeds
     judge_seed: int = 202  # the stroke-type classifier (FID features), never the discriminator

@@ -37,7 +37,7 @@ from sim.strokes.types import PAPER_001_TYPES
 from studies.strokes.bench import StrokeBench
 from studies.strokes.cli import cli, run_stroke_study, type_line
 from studies.strokes.config import StrokeStudyConfig
-from studies.strokes.report import (COLUMNS, FigureTitles, findings, lever_line, mean_accuracy,
+from studies.strokes.report import (COLUMNS, FigureTitles, findings, kept_row, lever_line, mean_accuracy,
                                     save_common_figures, scores, write_report)
 from studies.strokes.training import make_robot, train_stroke_type
 
@@ -108,13 +108,9 @@ def train_type(cfg: StrokesGanConfig, bench: StrokeBench, name: str, robot, bar=
 
 
 def summarise(cfg: StrokesGanConfig, bench: StrokeBench, results: list[dict]) -> list[dict]:
-    out = []
-    for r in results:
-        c = r["chosen"]
-        kept = next(x for x in r["checkpoints"] if x["iteration"] == c["iteration"] and x["generator"] == c["generator"])
-        out.append({"stroke_type": r["name"], "epochs": r["epochs"], "paper_epochs": PAPER_EPOCHS.get(r["name"]),
-                    **scores(cfg, bench, r), "entropy_given_z": kept["entropy_given_z"], "seconds": r["seconds"]})
-    return out
+    return [{"stroke_type": r["name"], "epochs": r["epochs"], "paper_epochs": PAPER_EPOCHS.get(r["name"]),
+             **scores(cfg, bench, r), "entropy_given_z": kept_row(r)["entropy_given_z"], "seconds": r["seconds"]}
+            for r in results]
 
 
 FIGURES = FigureTitles(

@@ -90,6 +90,8 @@ class StrokesLstmConfig(StrokeStudyConfig):
     sigma_z: float = 1.0  # Gaussian std of the press z; sigma * t_z / 28 scales it like x and y (eq. 4's t)
     t_z: float = 4.0  # eq. 4's t = (28, 28, t_z): the largest brush press
     step_noise: int = 0  # noise numbers appended to the LSTM's input at every loop; 0 = the paper (c_0 only)
+    direction: float = 1.0  # the start reward's weight (measured: every type in KanjiVG's order; 0 = paper)
+    diversity: float = 0.5  # the entropy reward's weight (measured: variety >= 0.7 for every type; 0 = paper)
     lr_g: float = 3e-4
     lr_d: float = 1e-4
     epochs: int = 600  # per stroke type

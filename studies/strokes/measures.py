@@ -130,9 +130,9 @@ def direction_agreement(points: np.ndarray, references: np.ndarray,
     KanjiVG's point order, valid).
 
     The pen-down waypoints (pressure > 0 after clipping) are resampled and normalised like the
-    ``references`` (:func:`human_paths`); the stroke agrees when its mean point-to-point distance
-    to its ``k`` nearest human strokes is smaller in its own order than reversed (``k`` > 1: one
-    odd human stroke cannot decide).  A stroke with fewer than two distinct pen-down points has
+    ``references`` (:func:`human_paths`); the stroke agrees when its root-mean-square
+    point-to-point distance to its ``k`` nearest human strokes is smaller in its own order than
+    reversed (``k`` > 1: one odd human stroke cannot decide).  A stroke with fewer than two distinct pen-down points has
     no direction (not valid)."""
     pts = clip_to_bounds(np.asarray(points, np.float32))
     refs = np.asarray(references, np.float64)
@@ -143,10 +143,12 @@ def direction_agreement(points: np.ndarray, references: np.ndarray,
         if len(down) >= 2 and np.ptp(down, axis=0).max() > 1e-6:
             paths[b], valid[b] = normalised_path(down, n), True
     k = min(k, len(refs))
+    flat = refs.reshape(len(refs), -1)
 
-    def nearest(q):  # mean distance to the k nearest references, [B]
-        d = np.linalg.norm(q[:, None] - refs[None], axis=-1).mean(-1)
-        return np.sort(d, 1)[:, :k].mean(1)
+    def nearest(q):  # mean RMS point-to-point distance to the k nearest references, [B]
+        q = q.reshape(len(q), -1)
+        d2 = (q * q).sum(1)[:, None] + (flat * flat).sum(1)[None] - 2 * q @ flat.T
+        return np.sqrt(np.clip(np.partition(d2, k - 1, axis=1)[:, :k], 0, None) / n).mean(1)
 
     return valid & (nearest(paths) < nearest(paths[:, ::-1])), valid
 

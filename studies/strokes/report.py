@@ -43,8 +43,8 @@ COLUMNS = (
     "how much the brush width varies along a stroke (mean coefficient of variation of the footprint "
     "radius along the pen-down path) over the real strokes'; `thickness_r`: correlation of the mean "
     "width profile along the stroke with the real strokes' (1: thick and thin in the same places).  "
-    "`direction`: fraction written in KanjiVG's point order (nearer the type's mean human centreline "
-    "forwards than reversed; real strokes 1.0).  `d_written_final`/`d_real_final`: D's mean output over "
+    "`direction`: fraction written in KanjiVG's point order (nearer its five nearest human strokes of the "
+    "type forwards than reversed; real strokes 1.0, reversed 0.0).  `d_written_final`/`d_real_final`: D's mean output over "
     "the last 5% of epochs.")
 
 
@@ -55,6 +55,12 @@ def lever_line(cfg) -> str:
             f"kept generator: `select = {cfg.select}`.")
 
 
+def kept_row(r: dict) -> dict:
+    """The checkpoint row of a type's kept generator (``r``: :func:`~studies.strokes.training.train_stroke_type`'s)."""
+    c = r["chosen"]
+    return next(x for x in r["checkpoints"] if x["iteration"] == c["iteration"] and x["generator"] == c["generator"])
+
+
 def scores(cfg, bench: StrokeBench, r: dict) -> dict:
     """One type's summary columns: the kept generator (``chosen_epoch``, ``chosen_generator``)
     and its held-out scores, with FID untrained and at the last epoch beside them; D's outputs
@@ -62,20 +68,19 @@ def scores(cfg, bench: StrokeBench, r: dict) -> dict:
     hist = r["history"]
     rows = r["checkpoints"]
     c = r["chosen"]
-    kept = next(x for x in rows if x["iteration"] == c["iteration"] and x["generator"] == c["generator"])
+    kept = kept_row(r)
     last = max(x["iteration"] for x in rows)
     final = next(x for x in rows if x["iteration"] == last and x["generator"] == c["generator"])
     floor = bench.real_floor(r["name"], cfg.n_eval)
+    m = bench.measure(r["name"], r["kept"], r["reference"])
     tail = max(1, len(hist["d_fake"]) // 20)  # D's outputs: the mean over the last 5% of epochs
     return {
         "chosen_epoch": c["iteration"], "chosen_generator": c["generator"],
         "fid_untrained": rows[0]["fid"], "fid_last_epoch": final["fid"], "fid": kept["fid"],
-        "fid_real_vs_real": floor, "fid_over_floor": kept["fid"] / floor,
-        "kid": bench.kid(r["name"], r["kept"].images, r["reference"]),
+        "fid_real_vs_real": floor, "fid_over_floor": kept["fid"] / floor, "kid": m["kid"],
         "accuracy": kept["accuracy"], "empty": kept["empty"],
-        "variety": kept["variety"], "distinct_of_64": kept["distinct_of_64"],
-        "thickness_ratio": kept["thickness_ratio"], "thickness_r": kept["thickness_r"],
-        "direction": kept["direction"],
+        "variety": m["variety"], "distinct_of_64": m["distinct_of_64"],
+        "thickness_ratio": m["thickness_ratio"], "thickness_r": m["thickness_r"], "direction": m["direction"],
         "d_written_final": float(np.mean(hist["d_fake"][-tail:])),
         "d_real_final": float(np.mean(hist["d_real"][-tail:])),
     }
@@ -125,8 +130,7 @@ def selection_table(results: list[dict]) -> list[dict]:
             row[f"{label}_last"] = next(x["fid"] for x in mine if x["iteration"] == last)
             row[f"{label}_best_val"] = best["fid"]
             row[f"{label}_best_val_epoch"] = best["iteration"]
-        row["kept"] = next(x["fid"] for x in rows if x["iteration"] == r["chosen"]["iteration"]
-                           and x["generator"] == r["chosen"]["generator"])
+        row["kept"] = kept_row(r)["fid"]
         out.append(row)
     return out
 
@@ -224,8 +228,7 @@ def save_fid_curves(path: Path, results: list[dict], floors: dict[str, float], t
             b.plot([x["iteration"] for x in rows], [x["val_fid"] for x in rows], ls=ls, marker="o", ms=2, color=color)
         a.axhline(floors[name], color=color, lw=0.7, ls=":")
         c = r["chosen"]
-        kept = next(x for x in r["checkpoints"] if x["iteration"] == c["iteration"] and x["generator"] == c["generator"])
-        a.plot([c["iteration"]], [kept["fid"]], marker="*", ms=13, color=color, mec="k", ls="none")
+        a.plot([c["iteration"]], [kept_row(r)["fid"]], marker="*", ms=13, color=color, mec="k", ls="none")
         b.plot([c["iteration"]], [c["val_fid"]], marker="*", ms=13, color=color, mec="k", ls="none")
     for ax, t in ((a, "held-out FID (dotted: real vs real; star: kept)"),
                   (b, "validation FID (model selection; star: kept)")):

@@ -8,8 +8,7 @@ at a time, evaluated at checkpoints.
 * :func:`train_stroke_type`: one learner (:mod:`hitl.strokes`) trained on one type: per epoch
   ``g_steps`` g-steps and ``d_steps`` d-steps on real strokes drawn from the bench, the written
   strokes of G (and of its moving average) scored at every checkpoint: the validation FID that
-  selection reads, and the held-out scores the report gives (FID, KID, judge accuracy, variety,
-  thickness, writing direction);
+  selection reads, and the held-out FID and judge accuracy the report gives;
 * :func:`train_types`: every type in order under one progress bar.
 """
 from __future__ import annotations
@@ -123,7 +122,7 @@ def train_stroke_type(cfg, bench: StrokeBench, name: str, make_learner, bar=None
     learner's generators (G and its moving average) writes the same noise: strokes for the
     validation FID (stream ``"validation"``), which :class:`Selection` reads, and ``cfg.n_eval``
     strokes (stream ``"evaluation"``) scored against the held-out real strokes for the report
-    (``measures(learner, net)``'s entries too, if given).
+    (:meth:`StrokeBench.evaluate`, and ``measures(learner, net)``'s entries, if given).
 
     Returns the type's history (per epoch), checkpoints (one row per checkpoint and generator),
     ``chosen`` (the kept generator's iteration, name and validation FID) and its strokes
@@ -149,7 +148,8 @@ def train_stroke_type(cfg, bench: StrokeBench, name: str, make_learner, bar=None
                 val_fid = bench.validate(name, val.images)
                 written = learner.generate(cfg.n_eval, gen=torch_generator(cfg.seed, name, "evaluation"), net=net)
                 row = {"iteration": it, "generator": label, "val_fid": val_fid,
-                       **bench.evaluate(name, written, seed=reference), **(measures(learner, net) if measures else {})}
+                       **bench.evaluate(name, written.images, seed=reference),
+                       **(measures(learner, net) if measures else {})}
                 checks.append(row)
                 if select.offer(it, label, val_fid):
                     kept = written
