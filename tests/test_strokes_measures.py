@@ -118,17 +118,22 @@ def test_thickness_of_real_strokes_varies_like_the_real_ones_and_a_flat_stroke_d
 # ------------------------------------------------------------------ model selection
 
 
-def test_selection_keeps_the_lowest_validation_fid_or_the_last_generator():
-    offers = [(0, "G", 9.0), (0, "EMA", 9.0), (5, "G", 4.0), (5, "EMA", 3.0), (10, "G", 3.0), (10, "EMA", 6.0)]
-    best, final = Selection("validation", 10, True), Selection("final", 10, True)
-    for o in offers:
-        best.offer(*o)
-        final.offer(*o)
-    assert best.chosen == {"iteration": 5, "generator": "EMA", "val_fid": 3.0}  # the first of the lowest
-    assert final.chosen["iteration"] == 10 and final.chosen["generator"] == "EMA"
-    plain = Selection("final", 10, False)
-    plain.offer(10, "G", 8.0)
-    assert plain.chosen["generator"] == "G"
+def test_selection_keeps_the_lowest_validation_fid_of_the_varied_or_the_last_generator():
+    offers = [(0, "G", 9.0, 2.0), (0, "EMA", 9.0, 2.0), (5, "G", 4.0, 0.9), (5, "EMA", 3.0, 0.8),
+              (10, "G", 2.0, 0.3), (10, "EMA", 6.0, 0.9)]
+    varied, fid_only = Selection("validation", 10, True, 0.7), Selection("validation", 10, True, 0.0)
+    final = Selection("final", 10, True, 0.7)
+    for it, label, f, v in offers:
+        for s in (varied, fid_only, final):
+            s.offer(it, label, f, v, payload=(it, label))
+    assert varied.chosen == {"iteration": 5, "generator": "EMA", "val_fid": 3.0, "val_variety": 0.8}
+    assert varied.kept == (5, "EMA")  # (10, G) has a lower FID but writes near copies
+    assert fid_only.chosen["iteration"] == 10 and fid_only.kept == (10, "G")
+    assert final.kept == (10, "EMA")
+    none_varied = Selection("validation", 10, False, 0.7)
+    for it, f in ((0, 9.0), (5, 4.0), (10, 4.0)):
+        none_varied.offer(it, "G", f, 0.1, payload=it)
+    assert none_varied.kept == 5  # no candidate is varied enough: the lowest FID of all, the first of a tie
 
 
 def test_model_selection_never_reads_the_held_out_split(bench):
@@ -144,9 +149,11 @@ def test_model_selection_never_reads_the_held_out_split(bench):
     b = gan_study.train_type(cfg, poisoned, "horizontal", write)
     assert a["chosen"] == b["chosen"]
     np.testing.assert_array_equal(a["kept"].points, b["kept"].points)
-    assert [r["val_fid"] for r in a["checkpoints"]] == [r["val_fid"] for r in b["checkpoints"]]
+    assert [(r["val_fid"], r["val_variety"]) for r in a["checkpoints"]] == \
+        [(r["val_fid"], r["val_variety"]) for r in b["checkpoints"]]
     assert all(x["fid"] != y["fid"] for x, y in zip(a["checkpoints"], b["checkpoints"]))
-    assert a["chosen"]["val_fid"] == min(r["val_fid"] for r in a["checkpoints"])
+    varied = [r["val_fid"] for r in a["checkpoints"] if r["val_variety"] >= cfg.select_variety]
+    assert a["chosen"]["val_fid"] == min(varied or [r["val_fid"] for r in a["checkpoints"]])
     assert {r["generator"] for r in a["checkpoints"]} == {"G", "EMA"}
 
 

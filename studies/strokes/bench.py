@@ -64,13 +64,14 @@ class StrokeBench:
         if n > small or n < 2:
             raise ConfigError(f"n_eval={n} must lie in 2..{small} (held-out real strokes per type)")
 
-    def validate(self, name: str, images: np.ndarray) -> float:
-        """FID of ``n_validation(name)`` written strokes against the validation real strokes of
-        ``name``: the number model selection reads (never the held-out part)."""
+    def validate(self, name: str, images: np.ndarray) -> dict:
+        """FID and variety of ``n_validation(name)`` written strokes against the validation real
+        strokes of ``name``: the numbers model selection reads (never the held-out part)."""
         ref = self._features("validation", name)
         if len(images) != len(ref):
             raise ValueError(f"validation compares {len(ref)} written strokes of {name}; got {len(images)}")
-        return fid(self.features(images), ref)
+        fw = self.features(images)
+        return {"fid": fid(fw, ref), "variety": variety(fw, ref)}
 
     def held_out(self, name: str, n: int, seed: int = 0) -> StrokeSet:
         """``n`` held-out real strokes of ``name``: all of them, or a fixed choice by ``seed``."""

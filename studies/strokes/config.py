@@ -43,6 +43,7 @@ class StrokeStudyConfig:
     direction: float = 0.0  # weight of the start reward (brush lands where people start); 0 = D's only
     ema: float = 0.99  # decay of the moving average of G's weights (EMA, evaluated beside G); 0 = none
     select: str = "validation"  # which generator is kept: "validation" (lowest validation FID) or "final"
+    select_variety: float = 0.7  # ... among those at least this varied on the validation split (0: FID alone)
     per_type: int = 800  # real strokes per type (paper 001: "more than 500"): 500 train, 100 validation, 200 held out
     n_eval: int = 200  # strokes written per checkpoint for FID/KID/accuracy (= held-out per type)
     checkpoints: int = 20  # evaluations after the start, evenly spaced (the candidates of model selection)

@@ -32,8 +32,9 @@ GOALS = {"fid_over_floor": 3.0, "variety": 0.7, "thickness_ratio": 0.7, "thickne
 
 COLUMNS = (
     "Every score is of the *kept* generator (`chosen_epoch`, `chosen_generator`: G or its moving average "
-    "EMA), chosen by the lowest FID against the *validation* real strokes (or the last epoch's with "
-    "`select = final`); the held-out real strokes below decide nothing.  `fid`: FID of `n_eval` written "
+    "EMA), chosen by the lowest FID against the *validation* real strokes among the checkpoints whose "
+    "validation strokes are at least `select_variety` as varied as the real ones (the lowest of all when "
+    "none is; the last epoch's with `select = final`); the held-out real strokes below decide nothing.  `fid`: FID of `n_eval` written "
     "against as many held-out real strokes of the type in the judge's feature space (lower is better; "
     "`fid_untrained` and `fid_last_epoch` beside it); `fid_real_vs_real`: real against real, the floor; "
     "`fid_over_floor` their ratio.  `accuracy`: fraction the judge classifies as their type; `empty`: "
@@ -52,7 +53,7 @@ def lever_line(cfg) -> str:
     """The report's line on the levers of ours and the model selection."""
     return (f"Levers (0 = the paper): minibatch discrimination kernels {cfg.minibatch_kernels}, entropy reward "
             f"{cfg.diversity:g}, start reward {cfg.direction:g}, EMA decay {cfg.ema:g}; baseline `{cfg.baseline}`; "
-            f"kept generator: `select = {cfg.select}`.")
+            f"kept generator: `select = {cfg.select}` (`select_variety = {cfg.select_variety:g}`).")
 
 
 def kept_row(r: dict) -> dict:
@@ -118,7 +119,8 @@ def goals_markdown(summary: list[dict], met: dict) -> str:
 
 def selection_table(results: list[dict]) -> list[dict]:
     """What the kept generator gains, per type, from the same run's checkpoints: held-out FID of
-    G and of its moving average at the last epoch and at their best validation checkpoint."""
+    G and of its moving average at the last epoch and at their checkpoint of lowest validation
+    FID (variety aside), and of the kept one."""
     out = []
     for r in results:
         row = {"stroke_type": r["name"]}
@@ -126,7 +128,7 @@ def selection_table(results: list[dict]) -> list[dict]:
         last = max(x["iteration"] for x in rows)
         for label in dict.fromkeys(x["generator"] for x in rows):
             mine = [x for x in rows if x["generator"] == label]
-            best = min(mine, key=lambda x: x["val_fid"])  # first of the lowest, as Selection
+            best = min(mine, key=lambda x: x["val_fid"])  # the first of the lowest
             row[f"{label}_last"] = next(x["fid"] for x in mine if x["iteration"] == last)
             row[f"{label}_best_val"] = best["fid"]
             row[f"{label}_best_val_epoch"] = best["iteration"]
@@ -317,7 +319,8 @@ def write_report(out: Path, found: dict, head: list[str], closing: str, figures:
                     "Issue 20's goals per type (measured above):", "",
                     goals_markdown(found["summary"], found["goals"]), "",
                     "What model selection gains: held-out FID of G (and of its moving average, EMA) at the last "
-                    "epoch and at the checkpoint of lowest validation FID (its epoch), and of the generator kept:", "",
+                    "epoch and at the checkpoint of lowest validation FID (its epoch; variety aside), and of the "
+                    "generator kept (lowest validation FID among the varied enough):", "",
                     markdown_table(list(found["selection"][0]), [list(r.values()) for r in found["selection"]],
                                    digits=1), ""]
     for stem in figures:

@@ -4,7 +4,8 @@ at a time, evaluated at checkpoints.
 * :class:`PrefixWriter` and :func:`make_robot`: the robot, a writer for any number of points;
 * :func:`stage_points` and :func:`stages`: when the written strokes are evaluated, and which of
   those evaluations are the papers' early, middle and final stages;
-* :class:`Selection`: which generator a study keeps (the lowest validation FID, or the last);
+* :class:`Selection`: which generator a study keeps (the lowest validation FID among the varied
+  enough, or the last);
 * :func:`train_stroke_type`: one learner (:mod:`hitl.strokes`) trained on one type: per epoch
   ``g_steps`` g-steps and ``d_steps`` d-steps on real strokes drawn from the bench, the written
   strokes of G (and of its moving average) scored at every checkpoint: the validation FID that
@@ -85,31 +86,43 @@ class Selection:
     """Which generator a study keeps: model selection on the validation split.
 
     ``"validation"``: of every checkpoint's generators (G, and its moving average when the
-    learner keeps one) the one with the lowest validation FID (:meth:`StrokeBench.validate`; the
-    first on a tie); ``"final"``: the papers' choice, the last epoch's generator (its moving
-    average when there is one).  :meth:`offer` sees a candidate's validation FID and nothing
-    else, so the held-out strokes cannot sway the choice."""
+    learner keeps one) the one with the lowest validation FID among those whose validation
+    strokes are at least ``min_variety`` as varied as the validation real strokes (issue 20's
+    0.7; 0: FID alone); when none is, the lowest validation FID of all (the first on a tie).
+    ``"final"``: the papers' choice, the last epoch's generator (its moving average when there
+    is one).  :meth:`offer` sees a candidate's validation FID and variety
+    (:meth:`StrokeBench.validate`) and nothing else, so the held-out strokes cannot sway the
+    choice; it keeps the ``payload`` (the candidate's written strokes) of the one chosen."""
 
-    def __init__(self, mode: str, last_iteration: int, averaged: bool):
+    def __init__(self, mode: str, last_iteration: int, averaged: bool, min_variety: float = 0.0):
         if mode not in SELECTIONS:
             raise ConfigError(f"select must be one of {', '.join(SELECTIONS)}; got {mode!r}")
         self.mode, self.last, self.final_label = mode, last_iteration, "EMA" if averaged else "G"
-        self.best = None  # (validation FID, iteration, generator)
+        self.min_variety = min_variety
+        self.best = {}  # "varied" / "any" -> (validation FID, iteration, generator, validation variety, payload)
 
-    def offer(self, iteration: int, generator: str, val_fid: float) -> bool:
-        """Whether this candidate is the one kept so far."""
+    def offer(self, iteration: int, generator: str, val_fid: float, val_variety: float, payload=None) -> None:
+        cand = (val_fid, iteration, generator, val_variety, payload)
         if self.mode == "final":
-            keep = iteration == self.last and generator == self.final_label
-        else:
-            keep = self.best is None or val_fid < self.best[0]
-        if keep:
-            self.best = (val_fid, iteration, generator)
-        return keep
+            if iteration == self.last and generator == self.final_label:
+                self.best["any"] = cand
+            return
+        slots = ["any"] + (["varied"] if val_variety >= self.min_variety else [])
+        for slot in slots:
+            if slot not in self.best or val_fid < self.best[slot][0]:
+                self.best[slot] = cand
+
+    def _kept(self) -> tuple:
+        return self.best.get("varied", self.best["any"])
 
     @property
     def chosen(self) -> dict:
-        val, it, label = self.best
-        return {"iteration": it, "generator": label, "val_fid": val}
+        val, it, label, variety, _ = self._kept()
+        return {"iteration": it, "generator": label, "val_fid": val, "val_variety": variety}
+
+    @property
+    def kept(self):
+        return self._kept()[4]
 
 
 def train_stroke_type(cfg, bench: StrokeBench, name: str, make_learner, bar=None, measures=None) -> dict:
@@ -120,7 +133,7 @@ def train_stroke_type(cfg, bench: StrokeBench, name: str, make_learner, bar=None
     stream is :func:`sim.seeding.stream_seed`'s of ``(cfg.seed, name, role)``, so a type's numbers
     are the same whether or not the other types are run.  At every checkpoint each of the
     learner's generators (G and its moving average) writes the same noise: strokes for the
-    validation FID (stream ``"validation"``), which :class:`Selection` reads, and ``cfg.n_eval``
+    validation FID and variety (stream ``"validation"``), which :class:`Selection` reads, and ``cfg.n_eval``
     strokes (stream ``"evaluation"``) scored against the held-out real strokes for the report
     (:meth:`StrokeBench.evaluate`, and ``measures(learner, net)``'s entries, if given).
 
@@ -136,23 +149,22 @@ def train_stroke_type(cfg, bench: StrokeBench, name: str, make_learner, bar=None
     epochs = cfg.epochs_for(name)
     marks = set(stage_points(epochs, cfg.checkpoints))
     at = stages(epochs, cfg.checkpoints)
-    select = Selection(cfg.select, epochs, "EMA" in learner.generators())
+    select = Selection(cfg.select, epochs, "EMA" in learner.generators(), cfg.select_variety)
     hist = {k: [] for k in HISTORY}
-    checks, staged, kept = [], {}, None
+    checks, staged = [], {}
     t0 = time.time()
     for it in range(epochs + 1):
         if it in marks:
             for label, net in learner.generators().items():
                 val = learner.generate(bench.n_validation(name), gen=torch_generator(cfg.seed, name, "validation"),
                                        net=net)
-                val_fid = bench.validate(name, val.images)
+                val_scores = bench.validate(name, val.images)
                 written = learner.generate(cfg.n_eval, gen=torch_generator(cfg.seed, name, "evaluation"), net=net)
-                row = {"iteration": it, "generator": label, "val_fid": val_fid,
-                       **bench.evaluate(name, written.images, seed=reference),
+                row = {"iteration": it, "generator": label, "val_fid": val_scores["fid"],
+                       "val_variety": val_scores["variety"], **bench.evaluate(name, written.images, seed=reference),
                        **(measures(learner, net) if measures else {})}
                 checks.append(row)
-                if select.offer(it, label, val_fid):
-                    kept = written
+                select.offer(it, label, val_scores["fid"], val_scores["variety"], written)
                 if it in at.values():
                     staged[it, label] = written
         if it == epochs:
@@ -170,7 +182,7 @@ def train_stroke_type(cfg, bench: StrokeBench, name: str, make_learner, bar=None
     chosen = select.chosen
     written = {s: staged[it, chosen["generator"]] for s, it in at.items()}
     return {"name": name, "epochs": epochs, "history": hist, "checkpoints": checks, "stage_at": at,
-            "stages": written, "final": written["final"], "chosen": chosen, "kept": kept, "reference": reference,
+            "stages": written, "final": written["final"], "chosen": chosen, "kept": select.kept, "reference": reference,
             "seconds": time.time() - t0}
 
 
