@@ -4,9 +4,12 @@ at a time, evaluated at checkpoints.
 * :class:`PrefixWriter` and :func:`make_robot`: the robot, a writer for any number of points;
 * :func:`stage_points` and :func:`stages`: when the written strokes are evaluated, and which of
   those evaluations are the papers' early, middle and final stages;
+* :class:`Selection`: which generator a study keeps (the lowest validation FID among the varied
+  enough, or the last);
 * :func:`train_stroke_type`: one learner (:mod:`hitl.strokes`) trained on one type: per epoch
   ``g_steps`` g-steps and ``d_steps`` d-steps on real strokes drawn from the bench, the written
-  strokes scored at every checkpoint (FID, KID, judge accuracy, writing direction);
+  strokes of G (and of its moving average) scored at every checkpoint: the validation FID that
+  selection reads, and the held-out FID and judge accuracy the report gives;
 * :func:`train_types`: every type in order under one progress bar.
 """
 from __future__ import annotations
@@ -19,7 +22,7 @@ import torch
 from sim.config import ConfigError
 from sim.seeding import stream_seed, torch_generator
 from sim.writers import make_writer
-from studies.strokes.bench import StrokeBench, direction_fraction
+from studies.strokes.bench import StrokeBench
 
 HISTORY = ("iteration", "d_loss", "d_real", "d_fake", "reward")  # history.csv's columns, per epoch
 
@@ -76,18 +79,69 @@ def stages(epochs: int, checkpoints: int) -> dict[str, int]:
     return {"early": pts[0], "middle": mid, "final": pts[-1]}
 
 
-def train_stroke_type(cfg, bench: StrokeBench, name: str, make_learner, bar=None, extras=None) -> dict:
+SELECTIONS = ("validation", "final")
+
+
+class Selection:
+    """Which generator a study keeps: model selection on the validation split.
+
+    ``"validation"``: of every checkpoint's generators (G, and its moving average when the
+    learner keeps one) the one with the lowest validation FID among those whose validation
+    strokes are at least ``min_variety`` as varied as the validation real strokes (issue 20's
+    0.7; 0: FID alone); when none is, the lowest validation FID of all (the first on a tie).
+    ``"final"``: the papers' choice, the last epoch's generator (its moving average when there
+    is one).  :meth:`offer` sees a candidate's validation FID and variety
+    (:meth:`StrokeBench.validate`) and nothing else, so the held-out strokes cannot sway the
+    choice; it keeps the ``payload`` (the candidate's written strokes) of the one chosen."""
+
+    def __init__(self, mode: str, last_iteration: int, averaged: bool, min_variety: float = 0.0):
+        if mode not in SELECTIONS:
+            raise ConfigError(f"select must be one of {', '.join(SELECTIONS)}; got {mode!r}")
+        self.mode, self.last, self.final_label = mode, last_iteration, "EMA" if averaged else "G"
+        self.min_variety = min_variety
+        self.best = {}  # "varied" / "any" -> (validation FID, iteration, generator, validation variety, payload)
+
+    def offer(self, iteration: int, generator: str, val_fid: float, val_variety: float, payload=None) -> None:
+        cand = (val_fid, iteration, generator, val_variety, payload)
+        if self.mode == "final":
+            if iteration == self.last and generator == self.final_label:
+                self.best["any"] = cand
+            return
+        slots = ["any"] + (["varied"] if val_variety >= self.min_variety else [])
+        for slot in slots:
+            if slot not in self.best or val_fid < self.best[slot][0]:
+                self.best[slot] = cand
+
+    def _kept(self) -> tuple:
+        return self.best.get("varied", self.best["any"])
+
+    @property
+    def chosen(self) -> dict:
+        val, it, label, variety, _ = self._kept()
+        return {"iteration": it, "generator": label, "val_fid": val, "val_variety": variety}
+
+    @property
+    def kept(self):
+        return self._kept()[4]
+
+
+def train_stroke_type(cfg, bench: StrokeBench, name: str, make_learner, bar=None, measures=None) -> dict:
     """Algorithm 1 (papers 001 and 002) for the stroke type ``name``, evaluated at the checkpoints.
 
     ``make_learner(seed)`` builds the learner (a :class:`hitl.strokes.adversarial.AdversarialLearner`)
     from its seed; ``cfg`` is a :class:`~studies.strokes.config.StrokeStudyConfig`.  Every random
     stream is :func:`sim.seeding.stream_seed`'s of ``(cfg.seed, name, role)``, so a type's numbers
-    are the same whether or not the other types are run.  Every checkpoint writes the same
-    ``cfg.n_eval`` strokes' worth of noise (its own stream, never the training one).
+    are the same whether or not the other types are run.  At every checkpoint each of the
+    learner's generators (G and its moving average) writes the same noise: strokes for the
+    validation FID and variety (stream ``"validation"``), which :class:`Selection` reads, and ``cfg.n_eval``
+    strokes (stream ``"evaluation"``) scored against the held-out real strokes for the report
+    (:meth:`StrokeBench.evaluate`, and ``measures(learner, net)``'s entries, if given).
 
-    Returns the type's history (per epoch), checkpoints (scores), the written strokes
-    (:class:`~hitl.strokes.adversarial.Written`) at each stage and ``final`` (the final stage's),
-    and ``extras(learner)``'s entries, if given, measured on the trained learner."""
+    Returns the type's history (per epoch), checkpoints (one row per checkpoint and generator),
+    ``chosen`` (the kept generator's iteration, name and validation FID) and its strokes
+    ``kept`` (:class:`~hitl.strokes.adversarial.Written`), the strokes of the kept generator's
+    kind at each stage (``stages``) and ``final`` (the last epoch's), and ``reference``, the seed
+    of the held-out strokes it was scored against."""
     learner = make_learner(stream_seed(cfg.seed, name, "learner"))
     real = torch.as_tensor(bench.real(name))
     pick = torch_generator(cfg.seed, name, "real batches")  # which real images each d-step sees
@@ -95,18 +149,24 @@ def train_stroke_type(cfg, bench: StrokeBench, name: str, make_learner, bar=None
     epochs = cfg.epochs_for(name)
     marks = set(stage_points(epochs, cfg.checkpoints))
     at = stages(epochs, cfg.checkpoints)
+    select = Selection(cfg.select, epochs, "EMA" in learner.generators(), cfg.select_variety)
     hist = {k: [] for k in HISTORY}
-    checks, kept = [], {}
+    checks, staged = [], {}
     t0 = time.time()
     for it in range(epochs + 1):
         if it in marks:
-            ev = torch_generator(cfg.seed, name, "evaluation")  # the same noise at every checkpoint
-            written = learner.generate(cfg.n_eval, gen=ev)
-            row = {"iteration": it, **bench.evaluate(name, written.images, seed=reference)}
-            row["direction"] = direction_fraction(written.points, bench.human_starts[name])
-            checks.append(row)
-            if it in at.values():
-                kept[it] = written
+            for label, net in learner.generators().items():
+                val = learner.generate(bench.n_validation(name), gen=torch_generator(cfg.seed, name, "validation"),
+                                       net=net)
+                val_scores = bench.validate(name, val.images)
+                written = learner.generate(cfg.n_eval, gen=torch_generator(cfg.seed, name, "evaluation"), net=net)
+                row = {"iteration": it, "generator": label, "val_fid": val_scores["fid"],
+                       "val_variety": val_scores["variety"], **bench.evaluate(name, written.images, seed=reference),
+                       **(measures(learner, net) if measures else {})}
+                checks.append(row)
+                select.offer(it, label, val_scores["fid"], val_scores["variety"], written)
+                if it in at.values():
+                    staged[it, label] = written
         if it == epochs:
             break
         for _ in range(cfg.g_steps):
@@ -119,10 +179,11 @@ def train_stroke_type(cfg, bench: StrokeBench, name: str, make_learner, bar=None
                 hist[k].append(v)
         if bar is not None:
             bar.update(1)
-    written = {s: kept[it] for s, it in at.items()}
+    chosen = select.chosen
+    written = {s: staged[it, chosen["generator"]] for s, it in at.items()}
     return {"name": name, "epochs": epochs, "history": hist, "checkpoints": checks, "stage_at": at,
-            "stages": written, "final": written["final"], "seconds": time.time() - t0,
-            **(extras(learner) if extras else {})}
+            "stages": written, "final": written["final"], "chosen": chosen, "kept": select.kept, "reference": reference,
+            "seconds": time.time() - t0}
 
 
 def train_types(cfg, train_one, desc: str, close) -> list[dict]:
