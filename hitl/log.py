@@ -426,6 +426,10 @@ class ComparisonLog:
     def runs(self) -> list[str]:
         return [r[0] for r in self.db.execute("SELECT DISTINCT run FROM answers ORDER BY run")]
 
+    def users(self) -> list[str]:
+        """The users who answered, in the order of their first answer."""
+        return [r[0] for r in self.db.execute("SELECT user FROM answers GROUP BY user ORDER BY MIN(id)")]
+
     # -- verifying the chain --------------------------------------------------------------------
     def verify(self) -> Verified:
         """Walk the chain from the log's genesis: every row's images must match their digest,

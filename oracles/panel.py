@@ -12,6 +12,14 @@ same structure)::
     both_threshold = 0.1               # |u_l - u_r| at or below which the answer is Both (>= 0)
     gate = { weight = 3.0, confident = 0.95, illegible = 0.5, typical_weight = 1.0, atypical = 1.0 }
                                        # the legibility gate (oracles.users), or false: none
+    # human-like behaviours (oracles.users, "Answer model"), each off when left out:
+    position_bias = 0.2                # P(Left) - P(Right) on a pair of equal utility, (-1, 1)
+    fatigue = 0.05                     # mistake rate added per 100 answers of a session, [0, 1]
+    fatigue_neither = 0.02             # share of Neither (a tired pass) added per 100 answers, [0, 1]
+    inconsistency = 0.1                # rate at which a pair asked twice is answered differently,
+                                       # [0, 0.5]; left out: every ask drawn afresh (Bradley-Terry)
+    skip_threshold = 0.3               # |u_l - u_r| at or below which the answer is Neither (a skip),
+                                       # checked after Both (>= 0; 0: never)
 
     [[users]]
     name = "Ada"                       # required, unique
@@ -20,6 +28,8 @@ same structure)::
     [users.axes]                       # required: measurement = {target, weight, scale, units}
     print_likeness = { target = 2.5, weight = 3.0 }            # units "z" (default) or "raw"
     slant = { target = 0.0, scale = 8.0, units = "raw", weight = 2.0 }
+    thickness = { target = 1.0, drift = -0.5 }                 # drift: the target's move per 100
+                                                               # answers (a taste that changes)
 
 A malformed file raises :class:`PanelError` naming the file and the field, e.g.
 ``panel.toml: users[2].axes.thickness.weight: expected a number, got 'heavy'``; whatever a file
@@ -32,7 +42,9 @@ hypothesis).  What is checked:
 * a description (and the title) one line of printable text, at most 200 characters;
 * every number finite and in its range (``oracles.users.LIMITS``): ``target`` in [-1000, 1000],
   ``weight`` in [0, 1000], ``scale`` in [0.001, 1000], ``temperature`` in [0.001, 1000],
-  ``mistake_rate`` in [0, 1], ``both_threshold`` in [0, 1000]; the gate's ``weight``,
+  ``mistake_rate`` in [0, 1], ``both_threshold`` and ``skip_threshold`` in [0, 1000],
+  ``position_bias`` in [-0.999, 0.999], ``fatigue`` and ``fatigue_neither`` in [0, 1],
+  ``inconsistency`` in [0, 0.5], an axis's ``drift`` in [-1000, 1000]; the gate's ``weight``,
   ``typical_weight`` and ``atypical`` in [0, 1000], ``illegible`` and ``confident`` in
   [1e-6, 1] with ``illegible <= confident``; ``seed`` an integer in [0, 2**63 - 1].
 """
@@ -46,15 +58,16 @@ from collections import Counter
 
 from hitl.feedback import check_user_name
 from oracles import style
-from oracles.users import SEED_MAX, UNITS, Axis, Gate, OracleUser, check_description, out_of_range
+from oracles.users import BEHAVIOUR_FIELDS, OFF, SEED_MAX, UNITS, Axis, Gate, OracleUser, check_description, out_of_range
 from sim.errors import Parser, UserError, one_error_path
 from sim.seeding import stream_seed
 
 DEFAULT_PANEL = Path(__file__).parent / "panels" / "default.toml"
 TOP_FIELDS = {"title", "defaults", "users"}
-USER_FIELDS = {"name", "description", "seed", "temperature", "mistake_rate", "both_threshold", "gate", "axes"}
+USER_FIELDS = {"name", "description", "seed", "temperature", "mistake_rate", "both_threshold", "gate", "axes",
+               "skip_threshold", "position_bias", "fatigue", "fatigue_neither", "inconsistency"}
 DEFAULT_FIELDS = USER_FIELDS - {"name", "description", "axes", "seed"}
-AXIS_FIELDS = {"target", "weight", "scale", "units"}
+AXIS_FIELDS = {"target", "weight", "scale", "units", "drift"}
 GATE_FIELDS = {"weight", "confident", "illegible", "typical_weight", "atypical"}
 
 
@@ -144,7 +157,7 @@ def _axis(measure: str, value, where: str) -> Axis:
     if "target" not in t:
         raise PanelError(f"{where}.target: missing (the preferred value of {measure})")
     kw = {"target": _number(t["target"], f"{where}.target", "target")}
-    for k in ("weight", "scale"):
+    for k in ("weight", "scale", "drift"):
         if k in t:
             kw[k] = _number(t[k], f"{where}.{k}", k)
     units = t.get("units", "z")
@@ -169,7 +182,7 @@ def _user(raw, defaults: dict, where: str, source: str) -> OracleUser:
         raise PanelError(f"{where}.description: {why}")
     desc = u["description"]
     kw = {}
-    for k in ("temperature", "mistake_rate", "both_threshold"):
+    for k in BEHAVIOUR_FIELDS:
         if k in u or k in defaults:
             src = f"{where}.{k}" if k in u else f"{source}: defaults.{k}"
             kw[k] = _number(u.get(k, defaults.get(k)), src, k)
@@ -234,8 +247,9 @@ def panel_to_toml(users: list[OracleUser], title: str | None = None) -> str:
     for u in users:
         d = u.to_dict()
         lines.append("[[users]]")
-        for k in ("name", "description", "seed", "temperature", "mistake_rate", "both_threshold"):
-            lines.append(f"{k} = {_toml_value(d[k])}")
+        for k in ("name", "description", "seed", "temperature", "mistake_rate", "both_threshold", *OFF):
+            if k in d:  # a behaviour that is off is left out
+                lines.append(f"{k} = {_toml_value(d[k])}")
         if d["gate"] is False:
             lines.append("gate = false")
         else:
