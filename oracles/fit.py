@@ -35,6 +35,7 @@ the learner's log, ``hitl.log``; see DESIGN.md): this module fits arrays.
 """
 from __future__ import annotations
 
+import contextlib
 import math
 from dataclasses import dataclass
 
@@ -180,6 +181,8 @@ class Fit:
     weight_se: dict[str, float]
     mistake_rate: float
     position_bias: float
+    mistake_se: float
+    position_bias_se: float  # of b = tanh(beta / 2), by the delta method
     answers: int  # Left / Right answers between legible images: the likelihood's
     log_likelihood: float
 
@@ -204,8 +207,23 @@ def _columns(f: Features, keep: np.ndarray, rows=slice(None)) -> Features:
                     f.left_legible[rows], f.right_legible[rows])
 
 
+def _one_blas_thread():
+    """BLAS on one thread while fitting: its threads cost L-BFGS-B's small products 10x on
+    shared cores (threadpoolctl, where installed)."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # pragma: no cover - threadpoolctl comes with scikit-learn (mlxtend)
+        return contextlib.nullcontext()
+    return threadpool_limits(1)
+
+
 def _maximise(fd: Features, y: np.ndarray, rng) -> tuple[np.ndarray, np.ndarray, float]:
     """(theta, standard errors, -log L at the optimum) of the best of ``STARTS`` L-BFGS-B runs."""
+    with _one_blas_thread():
+        return _maximise_here(fd, y, rng)
+
+
+def _maximise_here(fd: Features, y: np.ndarray, rng) -> tuple[np.ndarray, np.ndarray, float]:
     from scipy.optimize import minimize
 
     k = fd.zl.shape[1]
@@ -272,8 +290,9 @@ def fit_user(c: Comparisons, name: str, description: str | None = None, seed: in
                       position_bias=float(np.round(bias, 4)), both_threshold=float(np.round(both, 4)),
                       skip_threshold=float(np.round(skip, 4)), seed=stream_seed(name))
     as_dict = lambda v: dict(zip(MEASURES, map(float, v)))  # noqa: E731
-    return Fit(user, as_dict(t), as_dict(w), as_dict(t_se), as_dict(w_se), float(m), bias, int(decisive.sum()),
-               -nll)
+    bias_se = float(se[2 * kk + 1] * 0.5 * (1.0 - bias * bias))  # d tanh(beta/2) / d beta
+    return Fit(user, as_dict(t), as_dict(w), as_dict(t_se), as_dict(w_se), float(m), bias, float(se[2 * kk]), bias_se,
+               int(decisive.sum()), -nll)
 
 
 def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
