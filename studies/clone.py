@@ -11,7 +11,8 @@ in ``studies`` because reading the log is the learner's side (``hitl.log``), whi
 may not import (DESIGN.md); the fit itself is ``oracles.fit``.
 
 A log that is not a comparison log or whose chain is broken, a user not in the log, and too few
-answers to fit end the command with one line and exit status 2.
+answers to fit (of a user named with ``--user``; without it, such a user is skipped and said so)
+end the command with one line and exit status 2.
 """
 from __future__ import annotations
 
@@ -52,10 +53,14 @@ def read_answers(log, user: str):
                        [r.numeral for r in rows], [r.answer for r in rows])
 
 
-def clone_log(cfg: CloneConfig, echo=print) -> list:
+def _say(text: str) -> None:
+    print(text, flush=True)
+
+
+def clone_log(cfg: CloneConfig, echo=_say) -> list:
     """Every asked user of the log fitted (see module doc); returns the :class:`oracles.fit.Clone`\\ s."""
     from hitl.log import ComparisonLog, LogError
-    from oracles.fit import clone
+    from oracles.fit import FitError, clone
     from oracles.panel import save_panel
 
     path = Path(cfg.log)
@@ -73,8 +78,14 @@ def clone_log(cfg: CloneConfig, echo=print) -> list:
     echo(f"{path}: {verified.rows} answers, the chain is intact (head {verified.head})")
     clones = []
     for u, c in data.items():
-        cl = clone(c, u, cfg.held_out, cfg.seed,
-                   description=f"cloned from {len(c)} answers in {path.name} (oracles.fit)")
+        try:
+            cl = clone(c, u, cfg.held_out, cfg.seed,
+                       description=f"cloned from {len(c)} answers in {path.name} (oracles.fit)")
+        except FitError as exc:
+            if cfg.user:  # a user asked for by name must be fitted
+                raise
+            echo(f"{u}: skipped: {exc}")
+            continue
         counts = ", ".join(f"{v} {k}" for k, v in cl.counts.items())
         f = cl.fit
         echo(f"{u}: {len(c)} answers ({counts}); fitted on {cl.fitted_on} ({f.answers} Left/Right between "
@@ -84,6 +95,8 @@ def clone_log(cfg: CloneConfig, echo=print) -> list:
         echo(f"  mistake rate {f.mistake_rate:.3f}, position bias {f.position_bias:+.3f}, Both below "
              f"{f.user.both_threshold:.3f}, skip below {f.user.skip_threshold:.3f}")
         clones.append(cl)
+    if not clones:
+        raise FitError(f"{path}: no user of the log has answers enough to fit")
     out = save_panel([cl.fit.user for cl in clones], cfg.out, title=f"cloned from {path.name}")
     echo(f"wrote {out}: run it with --panel {out}")
     return clones

@@ -109,7 +109,7 @@ def log_path(tmp_path_factory, pairs):
     """A log as a study writes it: two oracles' answers through the logging wrapper."""
     path = tmp_path_factory.mktemp("clone") / "answers.sqlite"
     with ComparisonLog(path, settings={"test": "clone"}) as log:
-        LoggedSource(cleo(), log).answer_batch(queries(pairs, n=1200))
+        LoggedSource(cleo(), log).answer_batch(queries(pairs, n=600))
         ben = load_panel()[1]
         LoggedSource(ben, log).answer_batch(queries(pairs, user="Ben", n=30))
     return path
@@ -125,8 +125,8 @@ def test_the_command_writes_a_panel_the_study_takes(log_path, tmp_path, capsys):
     out = tmp_path / "cleo.toml"
     main(["--log", str(log_path), "--user", "Cleo", "--out", str(out)])
     text = capsys.readouterr().out
-    assert "1230 answers, the chain is intact" in text
-    assert "Cleo: 1200 answers" in text and "held-out agreement" in text and "better than chance" in text
+    assert "630 answers, the chain is intact" in text
+    assert "Cleo: 600 answers" in text and "held-out agreement" in text and "better than chance" in text
     (user,) = load_panel(out)
     assert user.name == "Cleo" and {a.measure for a in user.axes} >= set(TRUE)
     from studies.ten_users.cli import select_users
@@ -142,8 +142,12 @@ def test_a_user_not_in_the_log_is_refused_naming_who_is(log_path, tmp_path, caps
 
 
 def test_too_few_answers_in_the_log_is_refused(log_path, tmp_path, capsys):
-    code, err = run_cli(capsys, "--log", str(log_path), "--out", str(tmp_path / "all.toml"))  # Ben has 30
+    code, err = run_cli(capsys, "--log", str(log_path), "--user", "Ben", "--out", str(tmp_path / "b.toml"))  # 30
     assert code == 2 and "Ben: " in err.err and "needs at least 48" in err.err
+    # a panel of every user of the log skips the users it cannot fit, and says so
+    main(["--log", str(log_path), "--out", str(tmp_path / "all.json")])
+    assert "Ben: skipped: Ben: " in capsys.readouterr().out
+    assert [u.name for u in load_panel(tmp_path / "all.json")] == ["Cleo"]
 
 
 def test_a_corrupt_or_edited_log_is_refused(log_path, tmp_path, capsys):
