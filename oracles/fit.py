@@ -18,9 +18,10 @@ the others with certainty; a person's answer to them says nothing of taste); it 
 L-BFGS-B (``scipy.optimize``) with the analytic gradient, from several starts (the
 pseudo-Huber utility makes the likelihood non-concave in the targets), with a weak Gaussian
 prior (``RIDGE``) that keeps a target of weight 0 at 0.  Standard errors come from the observed
-information (the Hessian of the negative log-likelihood at the optimum); an axis whose weight is
-below two standard errors is dropped and the others refitted (noise fits small weights on every
-axis, and they would blur the utility gaps that place Both and Neither).  Both and Neither are
+information (the Hessian of the negative log-likelihood at the optimum); the axes whose weights
+are below two standard errors are dropped and the others refitted, until every axis left stands
+(noise fits small weights on every axis, and they would blur the utility gaps that place Both
+and Neither).  Both and Neither are
 then fitted as thresholds of the fitted utility gap: ``both_threshold`` and ``skip_threshold``
 are the gaps that best separate the person's Both (and Neither) answers on legible pairs from
 their other answers.
@@ -261,12 +262,14 @@ def fit_user(c: Comparisons, name: str, description: str | None = None, seed: in
     y = (ans[decisive] == "left").astype(np.float64)
     rng = numpy_rng(seed, name, "fit starts")
     keep = np.ones(k, bool)
-    theta, se, nll = _maximise(_columns(f, keep, decisive), y, rng)
-    w, w_se = theta[k:2 * k], se[k:2 * k]
-    significant = np.nan_to_num(w_se, nan=np.inf) * SIGNIFICANT <= w
-    if not significant.all():  # drop the axes the answers do not support, refit the rest
-        keep = significant
+    while True:  # drop the axes the answers do not support, refit the rest, until all stand
         theta, se, nll = _maximise(_columns(f, keep, decisive), y, rng)
+        kk = int(keep.sum())
+        w, w_se = theta[kk:2 * kk], se[kk:2 * kk]
+        significant = np.nan_to_num(w_se, nan=np.inf) * SIGNIFICANT <= w
+        if significant.all() or not significant.any():
+            break
+        keep[np.flatnonzero(keep)[~significant]] = False
     kk = int(keep.sum())
     t, w = np.full(k, np.nan), np.zeros(k)
     t_se, w_se = np.full(k, np.nan), np.full(k, np.nan)

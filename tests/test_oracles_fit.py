@@ -71,7 +71,7 @@ def test_fitting_an_oracles_answers_recovers_its_parameters(answered, cloned):
     assert abs(fit.position_bias - user.position_bias) < 4 * fit.position_bias_se < 0.3
     # the clone is a panel user that answers
     assert fit.user.temperature == 1.0 and {a.measure for a in fit.user.axes} >= set(TRUE)
-    assert 0 < fit.user.both_threshold < 0.3  # the oracle says Both below 0.1 of its utility
+    assert abs(fit.user.both_threshold - 0.1) < 0.05  # the oracle says Both at gaps of 0.1 or less
 
 
 def test_held_out_agreement_is_the_oracles_own(answered, cloned):
