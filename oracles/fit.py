@@ -165,7 +165,8 @@ def _hessian(theta, f, y, eps=1e-5) -> np.ndarray:
     for i in range(n):
         e = np.zeros(n)
         e[i] = eps
-        h[:, i] = (negative_log_likelihood(theta + e, f, y)[1] - negative_log_likelihood(theta - e, f, y)[1]) / (2 * eps)
+        up, down = negative_log_likelihood(theta + e, f, y)[1], negative_log_likelihood(theta - e, f, y)[1]
+        h[:, i] = (up - down) / (2 * eps)
     return 0.5 * (h + h.T)
 
 

@@ -58,7 +58,8 @@ from collections import Counter
 
 from hitl.feedback import check_user_name
 from oracles import style
-from oracles.users import BEHAVIOUR_FIELDS, OFF, SEED_MAX, UNITS, Axis, Gate, OracleUser, check_description, out_of_range
+from oracles.users import (BEHAVIOUR_FIELDS, OFF, SEED_MAX, UNITS, Axis, Gate, OracleUser, check_description,
+                           out_of_range)
 from sim.errors import Parser, UserError, one_error_path
 from sim.seeding import stream_seed
 

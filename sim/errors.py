@@ -4,7 +4,8 @@ A :class:`UserError` is a problem with what the command was given: an option, a 
 file, a comparison log, an output folder held by another run.  An :class:`OSError` is the
 machine refusing a file: the disk is full, a folder stands where a file should, permission is
 denied.  Every command of the lab (``python -m studies.ten_users``, ``python -m hitl.ask``,
-``python -m hitl.log``, ``python -m oracles.panel``) runs inside :func:`one_error_path`: either
+``python -m hitl.log``, ``python -m oracles.panel``, ``python -m studies.clone``,
+``python -m studies.rater_noise``) runs inside :func:`one_error_path`: either
 kind ends the command with exit status 2 and one line on stderr that names the file, field or
 option and what is allowed; the traceback is shown only with ``--debug``.  Anything else is a
 bug in the lab and keeps its traceback.  :class:`Parser` gives argparse's own errors (an unknown

@@ -10,7 +10,7 @@ import re
 import numpy as np
 import pytest
 
-from hitl.feedback import Answer, Query
+from hitl.feedback import Query
 from oracles import Axis, OracleUser, PanelError
 from oracles.panel import load_panel, parse_panel, save_panel
 from oracles.users import ANSWERS

@@ -11,7 +11,7 @@ import sqlite3
 import numpy as np
 import pytest
 
-from hitl.feedback import Answer, Query
+from hitl.feedback import Query
 from hitl.log import ComparisonLog, LoggedSource
 from oracles import Axis, OracleUser, load_panel
 from oracles.fit import PER_PARAMETER, Comparisons, FitError, agreement, clone, fit_user, split
@@ -163,5 +163,6 @@ def test_a_corrupt_or_edited_log_is_refused(log_path, tmp_path, capsys):
         db.execute("UPDATE answers SET mu = 0.25 WHERE id = 8")
     code, err = run_cli(capsys, "--log", str(edited), "--user", "Cleo", "--out", str(tmp_path / "e.toml"))
     assert code == 2 and "row" in err.err and not (tmp_path / "e.toml").exists()
-    code, err = run_cli(capsys, "--log", str(tmp_path / "none.sqlite"), "--user", "Cleo", "--out", str(tmp_path / "n.toml"))
+    code, err = run_cli(capsys, "--log", str(tmp_path / "none.sqlite"), "--user", "Cleo",
+                        "--out", str(tmp_path / "n.toml"))
     assert code == 2 and "no comparison log" in err.err
