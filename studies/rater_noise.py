@@ -50,7 +50,7 @@ class RaterNoiseConfig:
     users: str = "Ada,Ben,Cleo"  # the users of every study (at least two: the divergence needs them)
     numerals: str = "3"
     seeds: str = "0,1"  # two seeds: the intra-user noise of the divergence ratio
-    scale: float = 0.25  # fraction of the paper's T and H (0.25: T = 200, H = 125, 80 answers per run)
+    scale: float = 0.25  # fraction of the paper's T and H (0.25: T = 200, H = 125, 70 answers per run)
     samples: int = 128  # final samples per run for FID and the win rates
     permutations: int = 200
     behaviours: str = ",".join(BEHAVIOURS)
