@@ -22,9 +22,10 @@ information (the Hessian of the negative log-likelihood at the optimum); the axe
 are below two standard errors are dropped and the others refitted, until every axis left stands
 (noise fits small weights on every axis, and they would blur the utility gaps that place Both
 and Neither).  Both and Neither are
-then fitted as thresholds of the fitted utility gap: ``both_threshold`` and ``skip_threshold``
-are the gaps that best separate the person's Both (and Neither) answers on legible pairs from
-their other answers.
+then fitted as thresholds of the fitted utility gap on legible pairs, at the person's rates:
+``both_threshold`` is the gap below which lie as many pairs as the person answered Both, and
+``skip_threshold`` the gap below which lie as many as they answered Both or Neither (so the clone
+gives Both and skips at the person's rates).
 
 :func:`agreement` scores any user on answers: the share of Left / Right answers that the user's
 most likely answer (the legible image; else Left iff ``P(Left) >= 1/2``) matches, with a Wilson
@@ -192,16 +193,12 @@ class Fit:
 SIGNIFICANT = 2.0  # an axis is kept when its weight is at least this many standard errors
 
 
-def _threshold(gap: np.ndarray, hit: np.ndarray) -> float:
-    """The ``thr`` for which ``gap <= thr`` best separates ``hit`` from the rest (0: none)."""
-    if not hit.any():
+def _threshold(gap: np.ndarray, share: float) -> float:
+    """The gap below which a ``share`` of the pairs lie: where the answer model's rule ``gap <=
+    thr`` gives the person's rate of that answer (0: the person never gave it)."""
+    if share <= 0.0 or not len(gap):
         return 0.0
-    order = np.argsort(gap)
-    g, h = gap[order], hit[order]
-    # misclassified at thr = g[i]: the misses above it plus the non-hits at or below it
-    wrong = (h.sum() - np.cumsum(h)) + np.cumsum(~h)
-    best = int(np.argmin(wrong))
-    return float(g[best]) if wrong[best] < h.sum() else 0.0
+    return float(np.quantile(gap, min(share, 1.0), method="inverted_cdf"))
 
 
 def _columns(f: Features, keep: np.ndarray, rows=slice(None)) -> Features:
@@ -284,9 +281,8 @@ def fit_user(c: Comparisons, name: str, description: str | None = None, seed: in
     # Both and Neither: thresholds of the fitted utility gap on legible pairs
     gap = np.abs(_delta(theta[:kk], theta[kk:2 * kk], _columns(f, keep)))[f.legible]
     on = ans[f.legible]
-    both = _threshold(gap, on == "both")
-    rest = gap > both
-    skip = _threshold(gap[rest], on[rest] == "neither") if rest.any() else 0.0
+    both = _threshold(gap, float(np.mean(on == "both")))
+    skip = _threshold(gap, float(np.mean(np.isin(on, ("both", "neither"))))) if (on == "neither").any() else 0.0
     skip = skip if skip > both else 0.0
     if description is None:
         description = f"fitted by maximum likelihood to {int(decisive.sum())} Left/Right answers of {name}"
