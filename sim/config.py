@@ -68,7 +68,7 @@ def checked_fields(cls, mapping: dict[str, Any]) -> dict[str, Any]:
     known = {f.name for f in fields(cls)}
     unknown = set(mapping) - known
     if unknown:
-        raise ConfigError(f"unknown field(s) for {cls.__name__}: {', '.join(sorted(map(str, unknown)))}; "
+        raise ConfigError(f"unknown field(s) for {cls.__name__}: {', '.join(sorted(map(repr, unknown)))}; "
                           f"known: {', '.join(sorted(known))}")
     return {k: _coerce(cls, k, v) for k, v in mapping.items()}
 
