@@ -1,8 +1,17 @@
 """The pybullet writing arm: the ``arm`` writer, ``ArmWriter`` (DESIGN decision 2).
 
-``ArmWriter.write(xi)`` follows the foundation's template, ``W(capture(trace(clip(xi))))``:
+``ArmWriter.write(xi)`` follows the foundation's template, ``W(capture(trace(clip(xi))))``.
+Two modes trace the pen:
 
-* **trace** (pybullet, ``p.DIRECT``).  Each waypoint ``(x, y, p)`` becomes a pen-tip target on
+* ``mode="dynamic"`` (the default, the model): the joints are PD servos at a fixed control rate
+  (240 Hz) driving the URDF's masses, inertias and joint damping through pybullet's forward
+  dynamics, the pen moves at a writing speed (mm/s), and the brush touches the board through a
+  compliant contact; the ink is laid from pybullet's contact points, the line's width from the
+  bristles' deflection (``sim.dynamics`` has the model; ``ArmWriter.run`` returns everything it
+  measured: reference, tip, contact force, ink, as an ``ArmTrace``);
+* ``mode="kinematic"`` (for speed), as follows.
+
+* **trace** (kinematic; pybullet, ``p.DIRECT``).  Each waypoint ``(x, y, p)`` becomes a pen-tip target on
   the board by eq. 8 (``BoardMapping``): ``z_S + gamma * e`` is the press depth below the board
   surface, ``e`` the brush's effective pressure (``p``, or ``-lift`` above the board for a
   lifted pen, pressure 0).  A writing controller moves the tip along the straight segments
@@ -33,6 +42,8 @@ its camera in ``sim.board``; ``sim.calibration`` fits the fast writer to this ar
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import pybullet as pb
 
@@ -40,9 +51,49 @@ from sim.assets import asset
 from sim.board import Board, BoardCamera, Imager
 from sim.brush import BrushModel
 from sim.camera import Camera
+from sim.dynamics import ArmDynamics, reference, servo_gains, waypoint_phase
 from sim.robots import ARMS, SETUPS, ClosedFormRobot, KukaRobot, Robot
 from sim.trajectory import N_P, BoardMapping
 from sim.writer import Writer
+
+
+MODES = ("dynamic", "kinematic")
+_TOUCH = 1e-4  # the least |e| (pressure units) of an ink sample: a touch inks, the air does not
+
+
+@dataclass
+class ArmTrace:
+    """What the dynamic arm did writing a batch (``ArmWriter.run``), one sample per control tick
+    (sample 0: the pen placed on its first waypoint and held one tick), padded after each
+    numeral's end (``ticks``) with the pen lifted at its last point.
+
+    ``ink`` ``[B, M, 3]`` (x, y, e) in paper units is what the brush inks: while the brush
+    touches the board, the contact point and the bristles' deflection ``e > 0`` (pressure units,
+    the inverse of eq. 8); in the air, the tip and ``e < 0`` (its height).  ``reference`` is the
+    commanded tip (x, y, e), ``tip`` the tip's position (x, y, e: its geometric depth), ``force``
+    the contact's normal force (N), ``contact`` where the brush touches; ``ticks`` each numeral's
+    samples before the padding; ``phase`` ``[B, M]`` where the reference is along the
+    trajectory (``i + t``: the fraction ``t`` of segment ``i``; the waypoints at integers).
+    """
+
+    ink: np.ndarray
+    reference: np.ndarray
+    tip: np.ndarray
+    force: np.ndarray
+    contact: np.ndarray
+    ticks: np.ndarray
+    phase: np.ndarray
+    reached: np.ndarray
+    gamma: float
+
+    def tracking_error_mm(self, axes: str = "xy") -> np.ndarray:
+        """Distance between tip and reference (mm) at every written tick, all numerals flat:
+        on the board (``"xy"``, the writing's shape), in the press (``"z"``: the brush pushes
+        the arm back) or both (``"xyz"``)."""
+        cols = {"xy": [0, 1], "z": [2], "xyz": [0, 1, 2]}[axes]
+        err = np.linalg.norm((self.tip - self.reference)[..., cols], axis=-1) * self.gamma * 1e3
+        written = np.arange(self.tip.shape[1])[None, :] < self.ticks[:, None]
+        return err[written]
 
 
 class ArmWriter(Writer):
@@ -65,6 +116,10 @@ class ArmWriter(Writer):
         servo_noise: standard deviation (rad) of a jitter on every joint sub-target (0: none).
         seed: seeds the servo jitter; the same seed gives the same numbers.
         kuka_knots: IK points per segment for the KUKA (joint interpolation in between).
+        mode: ``"dynamic"`` (servos, dynamics and the compliant brush; ``dynamics`` sets them) or
+            ``"kinematic"`` (``substeps``, ``physics_steps``, ``position_gain`` and ``time_step``
+            set its stiff position control; no contact).
+        dynamics: the dynamic arm's settings (``sim.dynamics.ArmDynamics``).
     """
 
     name = "arm"
@@ -73,9 +128,12 @@ class ArmWriter(Writer):
                  brush: BrushModel | None = None, camera: Camera | None = None,
                  board_camera: BoardCamera | None = None, substeps: int | None = None, physics_steps: int = 2,
                  position_gain: float = 0.9, time_step: float = 0.01, servo_noise: float = 0.0,
-                 seed: int = 0, kuka_knots: int = 2, keep_captures: bool = False):
+                 seed: int = 0, kuka_knots: int = 2, keep_captures: bool = False, mode: str = "dynamic",
+                 dynamics: ArmDynamics | None = None):
         if arm not in ARMS:
             raise ValueError(f"unknown arm {arm!r}; choose one of {', '.join(ARMS)}")
+        if mode not in MODES:
+            raise ValueError(f"unknown arm mode {mode!r}; choose one of {', '.join(MODES)}")
         setup = SETUPS[arm]
         substeps = setup.substeps if substeps is None else substeps
         if int(n_points) < 1:
@@ -96,23 +154,33 @@ class ArmWriter(Writer):
         self.position_gain = float(position_gain)
         self.time_step = float(time_step)
         self.servo_noise = float(servo_noise)
+        self.mode = mode
+        # the arm's own servo bandwidth unless the settings are given
+        self.dynamics = dynamics or ArmDynamics(bandwidth=setup.bandwidth)
         self.board = Board.from_centre(setup.centre)
         self.home = np.asarray(setup.home, dtype=np.float64)
         self.board_camera = board_camera or BoardCamera.above(self.board, self.brush, self.mapping)
         self.client = pb.connect(pb.DIRECT)
         try:
-            pb.setGravity(0, 0, -9.81, physicsClientId=self.client)
-            pb.setPhysicsEngineParameter(fixedTimeStep=float(time_step), physicsClientId=self.client)
+            dynamic = mode == "dynamic"
+            # an ideal gravity feedforward (ArmDynamics.gravity_compensation) cancels the arm's weight
+            g = 0.0 if dynamic and self.dynamics.gravity_compensation else -9.81
+            pb.setGravity(0, 0, g, physicsClientId=self.client)
+            step = self.dynamics.dt if dynamic else float(time_step)
+            pb.setPhysicsEngineParameter(fixedTimeStep=step, physicsClientId=self.client)
             if arm == "kuka":
                 self.robot: Robot = KukaRobot(self.client, knots=kuka_knots)
             else:
                 self.robot = ClosedFormRobot(self.client, asset(f"{arm}.urdf"))
             self.board_id = self._make_board()
+            if dynamic:
+                self._setup_dynamics()
         except Exception:
             pb.disconnect(self.client)
             raise
         self.robot.set_joints(self.home)
         self.set_seed(seed)
+        self.last_trace: ArmTrace | None = None
 
     # -- world ----------------------------------------------------------------------------------
     def _make_board(self) -> int:
@@ -124,10 +192,37 @@ class ArmWriter(Writer):
         col = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=half, physicsClientId=c)
         vis = pb.createVisualShape(pb.GEOM_BOX, halfExtents=half, rgbaColor=[1, 1, 1, 1], physicsClientId=c)
         board = pb.createMultiBody(0.0, col, vis, basePosition=list(centre), physicsClientId=c)
-        # the bristles give way: no rigid contact between the pen and the board
+        # kinematic: the bristles give way, no contact between the pen and the board at all;
+        # dynamic: the brush tip touches the board (a compliant contact, _setup_dynamics)
         for j in range(-1, pb.getNumJoints(self.robot.body, physicsClientId=c)):
-            pb.setCollisionFilterPair(self.robot.body, board, j, -1, 0, physicsClientId=c)
+            touches = self.mode == "dynamic" and j == self.robot.tip
+            pb.setCollisionFilterPair(self.robot.body, board, j, -1, int(touches), physicsClientId=c)
         return board
+
+    def _setup_dynamics(self):
+        """The dynamic arm (``sim.dynamics``): the brush a compliant contact on the board, the
+        joints' default motors off (torque control), the servo's gains from the arm's inertia."""
+        c, r, d = self.client, self.robot, self.dynamics
+        pb.changeDynamics(r.body, r.tip, contactStiffness=d.bristle_stiffness, contactDamping=d.bristle_damping,
+                          lateralFriction=d.friction, physicsClientId=c)
+        pb.changeDynamics(self.board_id, -1, lateralFriction=1.0, physicsClientId=c)  # Bullet multiplies them
+        pb.setJointMotorControlArray(r.body, r.joints, pb.VELOCITY_CONTROL, forces=[0.0] * len(r.joints),
+                                     physicsClientId=c)
+        self.tip_radius = float(pb.getCollisionShapeData(r.body, r.tip, physicsClientId=c)[0][3][0])
+        # the project's arms hold the pen vertical by a linkage (three_dof) or a wrist axis slaved
+        # to it (writer4): that joint is held stiffly (pybullet's constraint motor), the others
+        # are the PD servos; the KUKA's light wrist (joints 5-7, whose link inertias are too
+        # small for a PD servo at this rate without the motors' rotor inertia, which the URDF
+        # leaves out) is held the same way, its four heavy joints are the PD servos
+        n_pd = 3 if isinstance(r, ClosedFormRobot) else 4
+        self._pd = list(range(n_pd))
+        self._held = list(range(n_pd, len(r.joints)))
+        q_centre, _ = r.plan(self.targets(np.array([[[14.0, 14.0, 2.0]]], np.float32)), 1)
+        self.kp, self.kd = servo_gains(r.body, c, [r.joints[j] for j in self._pd], q_centre[0, 0, self._pd], d)
+        # the longest segment of any clipped trajectory (eq. 4 bounds, a lifted end at -lift)
+        g = self.mapping.gamma
+        longest = g * float(np.sqrt(2 * 28.0 ** 2 + (5.0 + self.brush.lift) ** 2))
+        self.path_len = 2 + d.max_ticks(longest, self.n_points)  # + the touch-down tick
 
     @property
     def board_camera(self) -> BoardCamera:
@@ -155,6 +250,9 @@ class ArmWriter(Writer):
         return self.board.to_world(self.mapping.to_board(paper))
 
     def trace(self, xi):
+        if self.mode == "dynamic":
+            t = self.run(xi)
+            return t.ink, t.reached
         targets = self.targets(xi)
         joints, reached = self.robot.plan(targets, self.substeps)
         if self.servo_noise > 0:
@@ -184,6 +282,129 @@ class ArmWriter(Writer):
                 tips[b, m] = link(body, tip, computeForwardKinematics=True, physicsClientId=c)[4]
         r.set_joints(self.home)  # after writing, the arm returns out of the camera's view
         return tips
+
+    # -- the dynamic arm -------------------------------------------------------------------
+    def _joint_reference(self, targets: np.ndarray, ticks: np.ndarray):
+        """One numeral's reference: tip targets ``[N, 3]`` (world) -> (reference tip ``[T, 3]``,
+        its phase ``[T]``, joint angles ``[T, J]``, waypoint reached ``[N]``),
+        ``T = 1 + sum(ticks) + settle``."""
+        d, r = self.dynamics, self.robot
+        ref = reference(targets, ticks, d.settle_ticks)
+        phase = waypoint_phase(ticks, d.settle_ticks)
+        if isinstance(r, ClosedFormRobot):  # closed-form IK at every control tick (eqs. 5-7)
+            q, ok = r.solve(ref[None])
+            ends = np.concatenate([[0], np.cumsum(ticks)])
+            return ref, phase, q[0], ok[0, ends]
+        # the KUKA: its planner's joint sub-targets, interpolated in joint space at the ticks
+        s = self.substeps
+        q_sub, reached = r.plan(targets[None], s)
+        grid = np.arange(q_sub.shape[1], dtype=np.float64)
+        q = np.stack([np.interp(phase * s, grid, q_sub[0, :, j]) for j in range(q_sub.shape[2])], axis=1)
+        return ref, phase, q, reached[0]
+
+    def run(self, xi: np.ndarray) -> ArmTrace:
+        """Write clipped trajectories ``[B, N_p, 3]`` with the dynamic arm (``sim.dynamics``):
+        the PD servo at the control rate on the reference path at the writing speed, the brush
+        on the board through its compliant contact, ink from the contact points."""
+        if self.mode != "dynamic":
+            raise ValueError("ArmWriter.run needs mode='dynamic'")
+        d, r, c = self.dynamics, self.robot, self.client
+        b, m = xi.shape[0], self.path_len
+        # the tip's sphere centre sits its radius above the bristles' end (the brush's target)
+        lift_r = np.array([0.0, 0.0, self.tip_radius])
+        targets = self.targets(xi) + lift_r
+        ticks = d.segment_ticks(targets)
+        ink = np.empty((b, m, 3))
+        tips = np.empty((b, m, 3))
+        refs = np.empty((b, m, 3))
+        force = np.zeros((b, m))
+        contact = np.zeros((b, m), dtype=np.bool_)
+        reached = np.empty((b, xi.shape[1]), dtype=np.bool_)
+        n_ticks = np.empty(b, dtype=np.int64)
+        phase = np.empty((b, m))
+        for i in range(b):
+            ref, ph, q, reached[i] = self._joint_reference(targets[i], ticks[i])
+            if self.servo_noise > 0:
+                q = q + self._rng.normal(0.0, self.servo_noise, q.shape)
+            n_ref = len(q)
+            q = np.concatenate([q[:1], q])  # the touch-down tick: hold the first pose
+            ref = np.concatenate([ref[:1], ref])
+            phase[i, :n_ref + 1] = np.concatenate([[0.0], ph])
+            phase[i, n_ref + 1:] = ph[-1]
+            qd = np.diff(q, axis=0, prepend=q[:1]) / d.dt
+            n = len(q)
+            n_ticks[i] = n
+            world_tip, world_ink, f, touch = self._servo_dynamic(q, qd)
+            refs[i, :n], tips[i, :n], ink[i, :n], force[i, :n], contact[i, :n] = ref, world_tip, world_ink, f, touch
+            # after the numeral the pen is lifted where it stopped
+            refs[i, n:] = ref[-1]
+            tips[i, n:] = world_tip[-1]
+            ink[i, n:] = world_tip[-1] - lift_r
+            ink[i, n:, 2] += self.brush.lift * self.mapping.gamma  # world z is up
+        r.set_joints(self.home)  # after writing, the arm returns out of the camera's view
+
+        def paper(world, bottom=True):  # tip centre -> the bristles' end, board frame, inverse of eq. 8
+            q = self.board.to_board(world - lift_r if bottom else world)
+            return self.mapping.to_paper(q).astype(np.float32)
+
+        ink = paper(ink, bottom=False)
+        # the ink follows the contact sensor: a touch (normal force > 0) inks, however slight its
+        # deflection; a sample without a contact force does not, even where the tip sank a little
+        # into the board in the step before the contact formed (touching down)
+        ink[..., 2] = np.where(contact, np.maximum(ink[..., 2], _TOUCH), np.minimum(ink[..., 2], -_TOUCH))
+        trace = ArmTrace(ink=ink, reference=paper(refs), tip=paper(tips), force=force,
+                         contact=contact, ticks=n_ticks, phase=phase, reached=reached, gamma=self.mapping.gamma)
+        self.last_trace = trace
+        return trace
+
+    def _servo_dynamic(self, q: np.ndarray, qd: np.ndarray):
+        """One numeral: joint references ``[T, J]`` -> per tick the tip centre (world), the ink
+        point (world: the contact point at the bristles' deflection below the board surface, or
+        the bristles' end in the air), the contact's normal force and whether the brush touches."""
+        r, c = self.robot, self.client
+        body, tip, board = r.body, r.tip, self.board_id
+        idx = [r.joints[j] for j in self._pd]
+        held = [r.joints[j] for j in self._held]
+        held_force = [r.max_force[j] for j in self._held]
+        kp, kd = self.kp.tolist(), self.kd.tolist()
+        fmax = [r.max_force[j] for j in self._pd]
+        nj = len(idx)
+        position = pb.POSITION_CONTROL
+        states, control, step = pb.getJointStates, pb.setJointMotorControlArray, pb.stepSimulation
+        link, contacts, torque = pb.getLinkState, pb.getContactPoints, pb.TORQUE_CONTROL
+        rows, vels = q[:, self._pd].tolist(), qd[:, self._pd].tolist()
+        held_rows = q[:, self._held].tolist()
+        n = len(rows)
+        tips, ink, force = [], [], [0.0] * n
+        touch = np.zeros(n, dtype=np.bool_)
+        r_tip = self.tip_radius
+        r.set_joints(q[0])  # every numeral starts at rest on its first waypoint
+        for k in range(n):
+            qr, vr = rows[k], vels[k]
+            s = states(body, idx, physicsClientId=c)
+            tau = [0.0] * nj
+            for j in range(nj):  # the PD servo, clipped to the URDF's force limit
+                t = kp[j] * (qr[j] - s[j][0]) + kd[j] * (vr[j] - s[j][1])
+                lim = fmax[j]
+                tau[j] = lim if t > lim else (-lim if t < -lim else t)
+            control(body, idx, torque, forces=tau, physicsClientId=c)
+            if held:
+                control(body, held, position, targetPositions=held_rows[k], forces=held_force, physicsClientId=c)
+            step(physicsClientId=c)
+            p = link(body, tip, physicsClientId=c)[4]  # the link states of the step just taken
+            tips.append(p)
+            best = None
+            for cp in contacts(body, board, tip, -1, physicsClientId=c):
+                if cp[9] > 0.0 and (best is None or cp[8] < best[8]):
+                    best = cp
+            if best is None:  # in the air: the bristles' end, below the tip's sphere
+                ink.append((p[0], p[1], p[2] - r_tip))
+            else:  # touching: the contact point, the deflection (contact distance < 0) below it
+                touch[k] = True
+                force[k] = best[9]
+                b6 = best[6]
+                ink.append((b6[0], b6[1], b6[2] + best[8]))
+        return np.array(tips), np.array(ink), np.array(force), touch
 
     def capture(self, tip_paths):
         return self._imager(self.brush.render(tip_paths))

@@ -49,6 +49,11 @@ class Calibration:
     (``e_arm = gain * e + offset`` on the board); ``brush()`` folds them into the brush's radius
     law.  ``rms`` (tip path: board position in paper units, pressure) and ``iou`` (mean image
     IoU after W(.) against the arm) for ``"exact"`` (the polyline), ``"tracking"`` and ``"cheap"``.
+    For the dynamic arm (``calibrate_dynamic``) ``rms`` and ``residual_mm`` are the fit's
+    residuals on the brush's contact samples (paper units, mm): the ink's position against the
+    model's at the same phase of the trajectory, and the bristles' deflection against the
+    model's press through ``gain`` and ``offset``; ``iou`` is the fast writer's with the model
+    and the calibrated brush (``"exact"``: the default fast writer, uncalibrated).
     """
 
     tracking: TrackingModel
@@ -58,6 +63,7 @@ class Calibration:
     rms: dict
     iou: dict
     n: int
+    residual_mm: dict | None = None  # the dynamic arm's fit residuals in mm (position, press)
 
     def brush(self, brush: BrushModel | None = None) -> BrushModel:
         """The brush whose width at commanded pressure ``e`` is the arm's at its press:
@@ -68,6 +74,84 @@ class Calibration:
 
 
 def calibrate(writer: ArmWriter, n: int = 200, seed: int = 0, xi: np.ndarray | None = None) -> Calibration:
+    """The fast writer fitted to ``writer``: ``calibrate_dynamic`` for the dynamic arm, else (the
+    kinematic arm) ``calibrate_kinematic``."""
+    if writer.mode == "dynamic":
+        return calibrate_dynamic(writer, n, seed, xi)
+    return calibrate_kinematic(writer, n, seed, xi)
+
+
+def _at_phase(paths: np.ndarray, substeps: int, phase: np.ndarray) -> np.ndarray:
+    """A path sampled ``substeps`` times per segment ``[B, 1 + (N-1) s, 3]``, linearly
+    interpolated at phases ``[B, M]`` (``i + t``: fraction ``t`` of segment ``i``) -> ``[B, M, 3]``."""
+    pos = phase * substeps
+    i0 = np.clip(np.floor(pos).astype(np.int64), 0, paths.shape[1] - 2) if paths.shape[1] > 1 else 0 * pos.astype(int)
+    if paths.shape[1] == 1:
+        return np.repeat(paths, phase.shape[1], axis=1)
+    w = (pos - i0)[..., None]
+    a = np.take_along_axis(paths, i0[..., None], axis=1)
+    b = np.take_along_axis(paths, i0[..., None] + 1, axis=1)
+    return a * (1 - w) + b * w
+
+
+def calibrate_dynamic(writer: ArmWriter, n: int = 200, seed: int = 0, xi: np.ndarray | None = None,
+                      substeps: int = 8) -> Calibration:
+    """Fit the fast writer's ``TrackingModel`` and the brush's pressure law to the dynamic arm
+    (``ArmWriter.run``) on ``n`` random valid trajectories (or ``xi``): ``lag`` by least squares
+    on the ink's board position against the model's at the same phase of the trajectory (the
+    brush's contact samples), ``pressure_lag`` with ``e_arm = gain * e_model + offset`` on the
+    bristles' deflection; once at ``substeps`` samples per segment (``tracking``) and once at one
+    (``cheap``).  Residuals in mm (``residual_mm``)."""
+    from scipy.optimize import minimize_scalar
+
+    xi = random_trajectories(n, seed, writer.n_points) if xi is None else clip_to_bounds(as_batch(xi, writer.n_points))
+    trace = writer.run(xi)
+    written = np.arange(trace.ink.shape[1])[None, :] < trace.ticks[:, None]
+    touch = trace.contact & written
+    arm = trace.ink.astype(np.float64)
+    mm = writer.mapping.gamma * 1e3
+
+    def model(s, lag, plag):
+        p, _ = FastWriter(brush=writer.brush, camera=writer.camera, tracking=TrackingModel(s, lag, plag),
+                          n_points=writer.n_points).trace(xi)
+        return _at_phase(p.astype(np.float64), s if (lag or plag) else 1, trace.phase)
+
+    def position_rms(m):
+        return float(np.sqrt(((m[..., :2] - arm[..., :2]) ** 2).sum(-1)[touch].mean()))
+
+    def press_fit(m):
+        both = touch & (m[..., 2] > 0)
+        gain, offset = np.polyfit(m[..., 2][both], arm[..., 2][both], 1)
+        res = arm[..., 2][both] - (gain * m[..., 2][both] + offset)
+        return float(np.sqrt((res ** 2).mean())), float(gain), float(offset)
+
+    def fit(s):
+        lag = minimize_scalar(lambda a: position_rms(model(s, a, 0.0)), bounds=(0.0, 0.95), method="bounded",
+                              options=dict(xatol=1e-4)).x
+        plag = minimize_scalar(lambda a: press_fit(model(s, 0.0, a))[0], bounds=(0.0, 0.95), method="bounded",
+                               options=dict(xatol=1e-4)).x
+        return TrackingModel(s, round(float(lag), 4), round(float(plag), 4))
+
+    tracking, cheap = fit(substeps), fit(1)
+    models = {"exact": TrackingModel(), "tracking": tracking, "cheap": cheap}
+    rms, residual, fits = {}, {}, {}
+    for k, tm in models.items():
+        m = model(tm.substeps, tm.lag, tm.pressure_lag)
+        fits[k] = press_fit(m)
+        rms[k] = (position_rms(m), fits[k][0])
+        residual[k] = (rms[k][0] * mm, rms[k][1] * mm)
+    _, gain, offset = fits["tracking"]
+    cal = Calibration(tracking=tracking, cheap=cheap, pressure_gain=gain, pressure_offset=offset, rms=rms, iou={},
+                      n=len(xi), residual_mm=residual)
+    arm_images = writer.images(trace.ink)[0]
+    for k, tm in models.items():
+        brush = writer.brush if k == "exact" else cal.brush(writer.brush)
+        fast = FastWriter(brush=brush, camera=writer.camera, tracking=tm, n_points=writer.n_points)
+        cal.iou[k] = float(image_iou(arm_images, fast.write(xi).images).mean())
+    return cal
+
+
+def calibrate_kinematic(writer: ArmWriter, n: int = 200, seed: int = 0, xi: np.ndarray | None = None) -> Calibration:
     """Fit the fast writer's ``TrackingModel`` to the arm's traced paths on ``n`` random valid
     trajectories (or ``xi``): least squares on the tip path, ``lag`` on the board position,
     ``pressure_lag`` on the effective pressure (each a bounded 1-D search), once at the arm's

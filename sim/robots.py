@@ -216,12 +216,15 @@ class RobotSetup:
     centre: tuple[float, float, float]  # world point of the numeral's centre on the board
     home: tuple[float, ...]  # a pose out of the camera's view (after writing, paper 000)
     substeps: int  # the controller's default sub-targets per segment
+    bandwidth: float = 20.0  # the dynamic arm's default servo bandwidth (Hz; sim.dynamics)
 
 
 SETUPS = {
     "writer4": RobotSetup((0.26, 0.0, 0.0), (1.5, 1.2, 1.2, 0.0), 6),
     "three_dof": RobotSetup((0.20, 0.0, 0.0), (1.5, 1.2, 1.2, 0.0), 6),
     # the KUKA interpolates in joint space between IK knots anyway: 4 sub-targets per segment
-    # write within 0.003 IoU of 6 at 1.4x the speed (tests/benchmarks/test_bench_arm.py)
-    "kuka": RobotSetup((0.55, 0.0, 0.10), (1.5, 0.0, 0.0, -1.2, 0.0, 1.2, 0.0), 4),
+    # write within 0.003 IoU of 6 at 1.4x the speed (tests/benchmarks/test_bench_arm.py); its
+    # heavy joints' PD servos (sim.dynamics) track within a few mm at 5 Hz and go unstable from
+    # about 10 Hz at 240 Hz control (the joints' coupling), so 5 Hz
+    "kuka": RobotSetup((0.55, 0.0, 0.10), (1.5, 0.0, 0.0, -1.2, 0.0, 1.2, 0.0), 4, bandwidth=5.0),
 }

@@ -17,7 +17,7 @@ from sim.writers import make_writer
 
 @pytest.fixture(scope="module")
 def writers():
-    made = {name: ArmWriter(arm=name) for name in ARMS}
+    made = {name: ArmWriter(arm=name, mode="kinematic") for name in ARMS}
     yield made
     for w in made.values():
         w.close()
@@ -35,6 +35,8 @@ def test_make_writer_builds_the_arm_and_bad_options_are_named():
         ArmWriter(position_gain=0.0)
     with pytest.raises(ValueError, match="n_points"):
         ArmWriter(n_points=0)
+    with pytest.raises(ValueError, match="dynamic, kinematic"):
+        ArmWriter(mode="rigid")
 
 
 @pytest.mark.parametrize("arm", ARMS)
@@ -81,7 +83,7 @@ def test_press_depth_is_pybullets_penetration_of_the_board(writers):
 
 
 @pytest.mark.parametrize("arm", ARMS)
-def test_arm_and_fast_writer_agree_on_200_random_valid_trajectories(writers, arm):
+def test_kinematic_arm_and_fast_writer_agree_on_200_random_valid_trajectories(writers, arm):
     xi = random_trajectories(200, seed=2024)
     a = writers[arm].write(xi)
     f = FastWriter().write(xi)
@@ -94,7 +96,7 @@ def test_arm_and_fast_writer_agree_on_200_random_valid_trajectories(writers, arm
 
 def test_calibration_recovers_the_servo_lag_and_improves_agreement():
     # a soft servo: 2 physics steps at gain 0.6 per sub-target leave (1 - 0.6)^2 of the error
-    soft = ArmWriter(arm="three_dof", position_gain=0.6, physics_steps=2)
+    soft = ArmWriter(arm="three_dof", mode="kinematic", position_gain=0.6, physics_steps=2)
     try:
         cal = calibrate(soft, n=80, seed=3)
     finally:
@@ -109,7 +111,7 @@ def test_calibration_recovers_the_servo_lag_and_improves_agreement():
     assert abs(b.r1 - 0.3) < 0.01 and abs(b.r0 - 0.5) < 0.01
 
 
-def test_default_arm_tracks_stiffly(writers):
+def test_kinematic_arm_tracks_stiffly(writers):
     cal = calibrate(writers["writer4"], n=60, seed=5)
     assert abs(cal.tracking.lag - 0.01) < 0.005  # gain 0.9, 2 steps: (1 - 0.9)^2
     assert cal.iou["exact"] > 0.97
@@ -122,10 +124,10 @@ REACH = {"writer4": 0.43, "three_dof": 0.32, "kuka": 0.85}
 @pytest.mark.parametrize("arm", ARMS)
 def test_unreachable_waypoints_are_clamped_and_flagged_never_raised(arm):
     # numerals 0.56 m tall (gamma = 0.02) straddling the edge of the arm's reach
-    probe = ArmWriter(arm=arm)
+    probe = ArmWriter(arm=arm, mode="kinematic")
     origin_x = probe.board.origin[0]
     probe.close()
-    w = ArmWriter(arm=arm, mapping=BoardMapping(x_S=-0.25, y_S=origin_x - REACH[arm] - 0.25, gamma=0.02))
+    w = ArmWriter(arm=arm, mode="kinematic", mapping=BoardMapping(x_S=-0.25, y_S=origin_x - REACH[arm] - 0.25, gamma=0.02))
     try:
         xi = random_trajectories(12, seed=4)
         res = w.write(xi)
@@ -142,7 +144,7 @@ def test_unreachable_waypoints_are_clamped_and_flagged_never_raised(arm):
             tips = w.board.to_world(w.mapping.to_board(res.tip_paths.astype(np.float64)))
             span = np.linalg.norm(tips - [0.0, 0.0, k.l1], axis=-1)
             assert span.max() <= k.l2 + k.l3 + np.hypot(k.l4, k.l5) + 1e-6
-        far = ArmWriter(arm=arm, mapping=BoardMapping(x_S=-1.5))
+        far = ArmWriter(arm=arm, mode="kinematic", mapping=BoardMapping(x_S=-1.5))
         try:
             out = far.write(xi[:3])
             assert not out.reached.any() and np.isfinite(out.images).all()
@@ -166,7 +168,7 @@ def test_writes_are_deterministic_and_do_not_depend_on_the_batch(writers):
 
 def test_servo_jitter_is_seeded():
     def run(seed):
-        w = ArmWriter(servo_noise=0.002, seed=seed)
+        w = ArmWriter(mode="kinematic", servo_noise=0.002, seed=seed)
         try:
             return w.write(random_trajectories(4, seed=1)).tip_paths
         finally:
@@ -179,7 +181,7 @@ def test_servo_jitter_is_seeded():
 
 @pytest.mark.parametrize("n_points", [1, 2, 5])
 def test_any_number_of_points(n_points):
-    w = ArmWriter(arm="three_dof", n_points=n_points)
+    w = ArmWriter(arm="three_dof", mode="kinematic", n_points=n_points)
     try:
         xi = random_trajectories(6, seed=n_points, n_points=n_points, lifted=0.0)
         res = w.write(xi)
@@ -210,7 +212,7 @@ def test_board_camera_matches_pybullets_renderer():
     """Geometry, not photorealism: where board points land in the image.  pybullet's tiny
     renderer samples pixel (i, j) at (i, j + 1) in the pinhole model's coordinates (a half-pixel
     convention of its rasteriser), so its centroids are compared after that shift."""
-    w = ArmWriter(arm="writer4")
+    w = ArmWriter(arm="writer4", mode="kinematic")
     try:
         pts = [(0, 0), (28, 0), (0, 28), (28, 28), (14, 14), (7, 21), (21, 5)]
         ids, world = _markers(w, pts)
@@ -240,10 +242,10 @@ def test_board_camera_matches_pybullets_renderer():
 
 
 def test_an_oblique_camera_still_gives_mnist_like_images():
-    w = ArmWriter(arm="writer4")
+    w = ArmWriter(arm="writer4", mode="kinematic")
     centre = w.board_camera.target
     oblique = BoardCamera(tuple(np.add(centre, [0.05, 0.0, 0.35])), centre, (1.0, 0.0, 0.0), 14.0, 96)
-    w2 = ArmWriter(arm="writer4", board_camera=oblique, keep_captures=True)
+    w2 = ArmWriter(arm="writer4", mode="kinematic", board_camera=oblique, keep_captures=True)
     try:
         xi = random_trajectories(30, seed=8, lifted=0.0)
         a, b = w.write(xi), w2.write(xi)
@@ -255,7 +257,7 @@ def test_an_oblique_camera_still_gives_mnist_like_images():
 
 
 def test_close_disconnects_and_the_writer_refuses_pickling():
-    w = ArmWriter(arm="three_dof")
+    w = ArmWriter(arm="three_dof", mode="kinematic")
     client = w.client
     with pytest.raises(TypeError, match="worker"):
         pickle.dumps(w)
