@@ -4,7 +4,7 @@
      tests/test_kinematics.py holds the closed-form FK equal to pybullet's on this file.
      Frames: x forward, z up.  theta1 yaws the turret; theta2 is the angle between the base
      column (pointing down) and the upper arm (axis -y); theta3 the elbow's interior angle
-     (axis +y, pi = stretched); pen_linkage is not a degree of freedom: it stands for the parallel linkage (a closed chain URDF cannot hold) and is driven to theta2 - theta3, which keeps the pen vertical. -->
+     (axis +y, pi = stretched); pen_linkage is not a degree of freedom: it stands for the parallel linkage (a closed chain URDF cannot hold) and is driven to theta2 - theta3, which keeps the pen vertical.      Joint damping 0.02 N m s/rad: a geared servo's viscous friction (the dynamic arm, sim.dynamics). -->
 <robot name="three_dof_writer">
   <material name="body"><color rgba="0.85 0.45 0.15 1"/></material>
   <material name="steel"><color rgba="0.6 0.6 0.65 1"/></material>
@@ -17,6 +17,7 @@
     <parent link="base"/><child link="turret"/>
     <origin xyz="0 0 0"/><axis xyz="0 0 1"/>
     <limit lower="-1.570796" upper="1.570796" effort="2.0" velocity="6"/>
+    <dynamics damping="0.02" friction="0.0"/>
   </joint>
   <link name="turret">
     <inertial><origin xyz="0 0 0.0500"/><mass value="0.3"/><inertia ixx="2.500e-04" ixy="0" ixz="0" iyy="2.500e-04" iyz="0" izz="3.000e-05"/></inertial>
@@ -26,6 +27,7 @@
     <parent link="turret"/><child link="upper_arm"/>
     <origin xyz="0 0 0.1000"/><axis xyz="0 -1 0"/>
     <limit lower="0.150000" upper="2.900000" effort="2.0" velocity="6"/>
+    <dynamics damping="0.02" friction="0.0"/>
   </joint>
   <link name="upper_arm">
     <inertial><origin xyz="0 0 -0.0800"/><mass value="0.12"/><inertia ixx="2.560e-04" ixy="0" ixz="0" iyy="2.560e-04" iyz="0" izz="1.200e-05"/></inertial>
@@ -35,6 +37,7 @@
     <parent link="upper_arm"/><child link="forearm"/>
     <origin xyz="0 0 -0.1600"/><axis xyz="0 1 0"/>
     <limit lower="0.250000" upper="2.950000" effort="2.0" velocity="6"/>
+    <dynamics damping="0.02" friction="0.0"/>
   </joint>
   <link name="forearm">
     <inertial><origin xyz="0 0 0.0800"/><mass value="0.08"/><inertia ixx="1.707e-04" ixy="0" ixz="0" iyy="1.707e-04" iyz="0" izz="8.000e-06"/></inertial>
@@ -44,6 +47,7 @@
     <parent link="forearm"/><child link="pen_holder"/>
     <origin xyz="0 0 0.1600"/><axis xyz="0 1 0"/>
     <limit lower="-3.141593" upper="3.141593" effort="2.0" velocity="6"/>
+    <dynamics damping="0.02" friction="0.0"/>
   </joint>
   <link name="pen_holder">
     <inertial><origin xyz="0.0000 0 -0.0350"/><mass value="0.02"/><inertia ixx="8.167e-06" ixy="0" ixz="0" iyy="8.167e-06" iyz="0" izz="2.000e-06"/></inertial>
