@@ -165,10 +165,11 @@ def test_dynamic_arm_and_calibrated_fast_writer_agree_on_random_trajectories(arm
 
 
 def test_dynamic_arm_and_calibrated_fast_writer_agree_on_learned_writing(arm, calibration):
-    """Trajectories of generators trained by a reduced ten-user study (``LEARNED``: the final
-    generators' writing of numerals 3 and 8), written by both."""
+    """Trajectories of generators trained by a reduced ten-user study (``LEARNED``: 16 samples of
+    each final generator of ``python -m studies.ten_users --users Ada,Gus,Jun --numerals 3,8
+    --seeds 0,1 --scale 0.3``, drawn by ``studies.transfer.final_trajectories``), written by both."""
     data = np.load(LEARNED)
-    xi = data["xi"][::4]
+    xi = data["xi"][::4]  # 4 of each of the 16 generators
     iou, a, f = _agreement(arm, calibration, xi)
     assert iou.mean() > 0.8, iou.mean()
     assert (a.empty == f.empty).mean() > 0.95
