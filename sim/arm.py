@@ -158,6 +158,7 @@ class ArmWriter(Writer):
         # the arm's own servo bandwidth unless the settings are given
         self.dynamics = dynamics or ArmDynamics(bandwidth=setup.bandwidth)
         self.board = Board.from_centre(setup.centre)
+        self.centre_world = np.asarray(setup.centre, dtype=np.float64)  # the numeral's centre on the board
         self.home = np.asarray(setup.home, dtype=np.float64)
         self.board_camera = board_camera or BoardCamera.above(self.board, self.brush, self.mapping)
         self.client = pb.connect(pb.DIRECT)
@@ -181,6 +182,9 @@ class ArmWriter(Writer):
         self.robot.set_joints(self.home)
         self.set_seed(seed)
         self.last_trace: ArmTrace | None = None
+        # called after every control tick of the dynamic arm as hook(tick, ink so far (world
+        # points), touching so far): sim.show renders the arm writing through it
+        self.on_tick = None
 
     # -- world ----------------------------------------------------------------------------------
     def _make_board(self) -> int:
@@ -379,6 +383,7 @@ class ArmWriter(Writer):
         touch = np.zeros(n, dtype=np.bool_)
         r_tip = self.tip_radius
         r.set_joints(q[0])  # every numeral starts at rest on its first waypoint
+        hook = self.on_tick
         for k in range(n):
             qr, vr = rows[k], vels[k]
             s = states(body, idx, physicsClientId=c)
@@ -404,6 +409,8 @@ class ArmWriter(Writer):
                 force[k] = best[9]
                 b6 = best[6]
                 ink.append((b6[0], b6[1], b6[2] + best[8]))
+            if hook is not None:
+                hook(k, ink, touch)
         return np.array(tips), np.array(ink), np.array(force), touch
 
     def capture(self, tip_paths):
