@@ -53,8 +53,8 @@ def test_the_reference_walks_each_segment_at_the_writing_speed():
 
 @pytest.mark.parametrize("speed, bound_mm", [(20.0, 0.45), (50.0, 0.6), (100.0, 0.95)])
 def test_tracking_error_at_writing_speed_within_its_measured_bound(speed, bound_mm):
-    # measured on 30 such trajectories (writer4, 20 Hz servo): RMS on the board 0.27, 0.41,
-    # 0.67 mm at 20, 50, 100 mm/s (max 0.55, 0.95, 1.69 mm); the press lags 1.3 mm RMS at any
+    # measured on 30 such trajectories (writer4, 20 Hz servo): RMS on the board 0.27, 0.43,
+    # 0.70 mm at 20, 50, 100 mm/s (max 0.56, 0.96, 1.70 mm); the press lags 1.3 mm RMS at any
     # speed (the brush pushes the arm back)
     w = ArmWriter(arm="writer4", dynamics=ArmDynamics(speed=speed))
     try:
@@ -137,8 +137,8 @@ def test_writes_are_deterministic_and_do_not_depend_on_the_batch(arm):
 
 def test_calibration_fits_the_dynamic_arm_in_mm_and_improves_agreement(calibration):
     cal = calibration
-    # measured (60 trajectories): position residual 0.69 mm for the exact polyline, 0.48 mm for
-    # the fitted model; press residual 0.21 mm; the press 0.76 of the command
+    # measured (200 trajectories): position residual 0.70 mm for the exact polyline, 0.48 mm for
+    # the fitted model; press residual 0.18 mm; the press 0.76 of the command
     pos_exact, _ = cal.residual_mm["exact"]
     pos, press = cal.residual_mm["tracking"]
     assert pos < pos_exact < 1.0 and pos < 0.6 and press < 0.3
@@ -160,7 +160,7 @@ def _agreement(arm, cal, xi):
 
 def test_dynamic_arm_and_calibrated_fast_writer_agree_on_random_trajectories(arm, calibration):
     iou, a, f = _agreement(arm, calibration, random_trajectories(40, seed=2024))
-    assert iou.mean() > 0.8, iou.mean()  # measured 0.86
+    assert iou.mean() > 0.8, iou.mean()  # measured 0.87 on 200
     assert (a.empty == f.empty).all()
 
 
@@ -171,5 +171,5 @@ def test_dynamic_arm_and_calibrated_fast_writer_agree_on_learned_writing(arm, ca
     data = np.load(LEARNED)
     xi = data["xi"][::4]  # 4 of each of the 16 generators
     iou, a, f = _agreement(arm, calibration, xi)
-    assert iou.mean() > 0.8, iou.mean()
+    assert iou.mean() > 0.8, iou.mean()  # measured 0.86 on all 256
     assert (a.empty == f.empty).mean() > 0.95
