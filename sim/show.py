@@ -96,8 +96,8 @@ class Film:
             if touch[i]:
                 depth = self._surface - ink[i][2]  # the bristles' deflection (m)
                 radius = w.brush.radius(depth / w.mapping.gamma) * w.mapping.gamma
-                pb.createMultiBody(0, -1, self._disc(radius), basePosition=[ink[i][0], ink[i][1], self._surface + 2e-4],
-                                   physicsClientId=w.client)
+                at = [ink[i][0], ink[i][1], self._surface + 2e-4]
+                pb.createMultiBody(0, -1, self._disc(radius), basePosition=at, physicsClientId=w.client)
         self._inked = len(ink)
         if tick % self.every == 0:
             self.frames.append(self.snapshot())

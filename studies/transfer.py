@@ -72,7 +72,8 @@ def load_study(run: Path):
         raise ConfigError(f"{ident} is not a ten-user study's settings ({exc})") from None
     users = select_users(study)
     jobs = plan_jobs(study, cfg, plan_runs(study, [u.name for u in users]), run)
-    unfinished = [j.dir for j in jobs if not (Path(j.dir) / RESULT).is_file() or not (Path(j.dir) / "checkpoint.pt").is_file()]
+    unfinished = [j.dir for j in jobs
+                  if not (Path(j.dir) / RESULT).is_file() or not (Path(j.dir) / "checkpoint.pt").is_file()]
     if unfinished:
         raise ConfigError(f"{run}: the study is not finished (no result or checkpoint in {', '.join(unfinished)})")
     return study, cfg, users, jobs
@@ -90,7 +91,8 @@ def final_trajectories(job) -> tuple[dict, dict]:
     torch.set_num_threads(1)
     panel = {u.name: u for u in load_panel(job.panel or None)}
     users = {s.user: panel[s.user] for s in job.specs if s.preference}
-    algo = Algorithm2(list(job.specs), users, job.hitl, preference_model=preference_model(job.h_model, job.hitl.ensemble))
+    algo = Algorithm2(list(job.specs), users, job.hitl,
+                      preference_model=preference_model(job.h_model, job.hitl.ensemble))
     try:
         algo.load_checkpoint(Path(job.dir) / "checkpoint.pt")
         if algo.iteration != job.hitl.T:
@@ -184,15 +186,16 @@ def report(cfg: TransferConfig, fast: dict, arm: dict, g: dict, seconds: dict) -
              f"{arm['permutation'].get('p_value', float('nan')):.4f} | |",
              f"| numerals where the model without preference has the smallest FID | "
              f"{fast['nopref_smallest_fid_numerals']} | {arm['nopref_smallest_fid_numerals']} | |",
-             f"| readability (legibility classifier) | {fast['readability_mean']:.3f} | {arm['readability_mean']:.3f} | "
-             f"{g['readability_mean']:+.3f} |"]
+             f"| readability (legibility classifier) | {fast['readability_mean']:.3f} | "
+             f"{arm['readability_mean']:.3f} | {g['readability_mean']:+.3f} |"]
     for u in fast["win_rate_vs_nopref"]:
-        lines.append(f"| {u}: own-model win rate | {fast['win_rate_vs_nopref'][u]:.3f} | {arm['win_rate_vs_nopref'][u]:.3f} "
-                     f"| {g['win_rate'][u]:+.3f} |")
+        lines.append(f"| {u}: own-model win rate | {fast['win_rate_vs_nopref'][u]:.3f} | "
+                     f"{arm['win_rate_vs_nopref'][u]:.3f} | {g['win_rate'][u]:+.3f} |")
     lines += ["", f"Largest win-rate gap {g['win_rate_max_abs']:.3f} "
               f"({'within' if g['win_goal_met'] else 'outside'} {WIN_GOAL}).",
               f"Time: sampling {seconds['sampling']:.0f} s, arm writing {seconds['arm']:.0f} s "
-              f"({seconds['numerals']} numerals, {cfg.workers} workers), evaluation {seconds['evaluation']:.0f} s.", ""]
+              f"({seconds['numerals']} numerals, {cfg.workers} workers), "
+              f"evaluation {seconds['evaluation']:.0f} s.", ""]
     return "\n".join(lines)
 
 
