@@ -127,7 +127,8 @@ def test_unreachable_waypoints_are_clamped_and_flagged_never_raised(arm):
     probe = ArmWriter(arm=arm, mode="kinematic")
     origin_x = probe.board.origin[0]
     probe.close()
-    w = ArmWriter(arm=arm, mode="kinematic", mapping=BoardMapping(x_S=-0.25, y_S=origin_x - REACH[arm] - 0.25, gamma=0.02))
+    w = ArmWriter(arm=arm, mode="kinematic",
+                  mapping=BoardMapping(x_S=-0.25, y_S=origin_x - REACH[arm] - 0.25, gamma=0.02))
     try:
         xi = random_trajectories(12, seed=4)
         res = w.write(xi)
