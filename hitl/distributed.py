@@ -1,7 +1,7 @@
 """Arm collection at scale: TorchRL's Ray collector feeding Algorithm 2 from arm workers.
 
-One pybullet arm writes about a thousand numerals a second on one core; a stack of a hundred
-runs needs 6,400 numerals per iteration.  :class:`RayArmAlgorithm2` is :class:`~hitl.train.Algorithm2`
+One pybullet arm writes about a hundred numerals a second on one core (the dynamic arm; about
+1,300 kinematic); a stack of a hundred runs needs 6,400 numerals per iteration.  :class:`RayArmAlgorithm2` is :class:`~hitl.train.Algorithm2`
 with lines 2-3 (collection) done by a :class:`torchrl.collectors.distributed.RayCollector` of
 ``num_workers`` arm workers, which Ray places on any machine of the cluster.  Everything else
 (D, H, G, the log, checkpoints) stays in the learner's process.
