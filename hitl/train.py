@@ -51,8 +51,6 @@ IMAGE = ("next", "image")
 PROGRESS_EVERY = 50  # iterations between progress lines when stderr is not a terminal
 
 
-
-
 class Algorithm2:
     """R runs of Algorithm 2 trained together.  ``sources`` maps a user's name to its
     feedback source; with a ``log`` every answer is committed (and resumed from) there."""
