@@ -67,6 +67,7 @@ class HitlConfig:
     ensemble: int = 3  # preference networks per run (>= 2 for active selection); r^HP is their mean
     pessimism: float = 0.0  # r^HP = ensemble mean - pessimism * ensemble std (ours, 0: the mean)
     alpha_max: float = 1.0  # eq. 12's alpha never above this: D keeps 1 - alpha_max of the reward (ours)
+    h_std_floor: float = 0.0  # standardized r^HP divided by max(its batch std, this), in H's logit units (ours, 0: z-score)
     writer: str = "fast"  # "fast" or "arm"
     checkpoint_every: int = 50
     seed: int = 0
@@ -111,6 +112,8 @@ class HitlConfig:
             raise ConfigError(f"pessimism must be >= 0 and finite; got {self.pessimism}")
         if self.pessimism > 0 and self.ensemble < 2:
             raise ConfigError("pessimism needs an ensemble of at least 2 preference networks (their spread)")
+        if not 0 <= self.h_std_floor < float("inf"):
+            raise ConfigError(f"h_std_floor must be >= 0 and finite; got {self.h_std_floor}")
         if not 0 < self.alpha_max <= 1:
             raise ConfigError(f"alpha_max must lie in (0, 1]; got {self.alpha_max}")
         if self.selection == "active" and self.ensemble < 2:

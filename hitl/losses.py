@@ -51,11 +51,14 @@ def alpha_schedule(i: int, T: int, start: int = 0) -> float:
     return min(max((i - start) / max(T - start, 1), 0.0), 1.0)
 
 
-def standardize_rewards(r: torch.Tensor) -> torch.Tensor:
+def standardize_rewards(r: torch.Tensor, std_floor: float = 0.0) -> torch.Tensor:
     """Ours (``reward_scale="standardized"``): z-score each run's rewards within its batch
     (``[R, N]``) before eq. 12 mixes them, so alpha really sets their weights; a constant row
-    becomes 0."""
-    return (r - r.mean(1, keepdim=True)) / (r.std(1, keepdim=True) + 1e-6)
+    becomes 0.  With ``std_floor`` s > 0 a row is divided by ``max(std, s)`` instead: a spread
+    below s is not blown up to unit variance (for H's reward, s in Bradley-Terry logits: a user
+    whose H cannot tell the batch's images apart pulls G less)."""
+    std = r.std(1, keepdim=True)
+    return (r - r.mean(1, keepdim=True)) / (std.clamp_min(std_floor) if std_floor > 0 else std + 1e-6)
 
 
 def pessimistic_reward(member_scores: torch.Tensor, k: float) -> torch.Tensor:

@@ -207,7 +207,8 @@ class Algorithm2:
         # r^ent, the entropy of the run's writing (0 with diversity = 0: the paper)
         r_ent = knn_entropy_reward(images, cfg.diversity_k) if cfg.diversity > 0 else torch.zeros_like(r_d)
         if cfg.reward_scale == "standardized":
-            r_d, r_hp, r_ent = standardize_rewards(r_d), standardize_rewards(r_hp), standardize_rewards(r_ent)
+            r_d, r_ent = standardize_rewards(r_d), standardize_rewards(r_ent)
+            r_hp = standardize_rewards(r_hp, cfg.h_std_floor)
         pref = torch.tensor([s.preference for s in self.specs])[:, None]
         # beta: with diversity_fade the preference runs' entropy weight fades as H's grows
         beta_pref = cfg.diversity * (1.0 - alpha) if cfg.diversity_fade else cfg.diversity

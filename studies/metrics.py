@@ -66,6 +66,29 @@ def kid(features_a, features_b, n_subsets: int = 20, subset_size: int = 100, see
     return float(np.mean(vals))
 
 
+# within-set variety (issues 16 and 20): how far apart a set's samples lie in the judge's features
+
+
+def mean_pairwise_distance(features: np.ndarray) -> float:
+    """Mean Euclidean distance over all pairs of rows of ``features [n, d]`` (float64)."""
+    f = np.asarray(features, np.float64)
+    if len(f) < 2:
+        raise ValueError(f"variety needs at least two samples; got {len(f)}")
+    sq = (f * f).sum(1)
+    d2 = np.clip(sq[:, None] + sq[None] - 2 * f @ f.T, 0.0, None)
+    iu = np.triu_indices(len(f), 1)
+    return float(np.sqrt(d2[iu]).mean())
+
+
+def variety(written_features: np.ndarray, real_features: np.ndarray) -> float:
+    """Variety of a written set relative to a reference set of equal count (real strokes, MNIST
+    digits, the discriminator-only model's writing): ~1 for a set like the reference, 0 for a
+    collapsed generator (every sample the same)."""
+    if len(written_features) != len(real_features):
+        raise ValueError(f"variety compares equal counts; got {len(written_features)} and {len(real_features)}")
+    return mean_pairwise_distance(written_features) / mean_pairwise_distance(real_features)
+
+
 class FeatureExtractor:
     """The FID judge: a digit classifier's penultimate features (its own seed and role)."""
 

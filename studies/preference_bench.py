@@ -172,6 +172,14 @@ def _eigendigits(k: int) -> BenchModel:
     return BenchModel(f"Bradley-Terry over [f, f^2] of the top {k} eigen-digits of MNIST (image only)", False, build)
 
 
+def _autoencoder(k: int) -> BenchModel:
+    def build(seeds, runs, cfg, oracles):
+        from hitl.encoders import style_autoencoder
+        return DescriptorPreferenceLearner(seeds, [r.numeral for r in runs], style_autoencoder(k), cfg.ensemble)
+    return BenchModel(f"Bradley-Terry over [f, f^2] of a {k}-number style autoencoder's code (MNIST, augmented; "
+                      "image only)", False, build)
+
+
 def _descriptors(seeds, runs, cfg, oracles):
     from oracles.style import descriptors
     return DescriptorPreferenceLearner(seeds, [r.numeral for r in runs], descriptors, cfg.ensemble)
@@ -181,6 +189,7 @@ MODELS: dict[str, BenchModel] = {
     "cnn": BenchModel("the paper's CNN H (eq. 2, Adam), an ensemble as in the study",
                       False, lambda seeds, runs, cfg, oracles: PreferenceLearner.of(seeds, cfg)),
     "eigendigits": _eigendigits(8),
+    "autoencoder": _autoencoder(16),
     "descriptors": BenchModel("Bradley-Terry over [f, f^2] of the oracles' style descriptors (reads them)",
                               True, _descriptors),
     "constant": BenchModel("every image alike (P = 0.5)", False, lambda seeds, runs, cfg, oracles: ConstantModel(len(runs))),

@@ -221,13 +221,29 @@ def test_alpha_max_floors_the_discriminators_weight():
     assert [algo.reward(i, images)[1] for i in (5, 10, 19)] == [0.0, pytest.approx(5 / 15), 0.6]
 
 
+def test_a_floor_on_the_spread_keeps_a_flat_preference_reward_small():
+    """standardize_rewards with std_floor s: rows spread more than s are z-scored as before;
+    a flatter row is divided by s (by hand: [0, 2] has std sqrt 2)."""
+    from hitl.losses import standardize_rewards
+
+    r = torch.tensor([[0.0, 2.0], [0.0, 0.2], [3.0, 3.0]], dtype=torch.float64)
+    z = standardize_rewards(r, std_floor=1.0)
+    assert torch.allclose(z[0], torch.tensor([-1.0, 1.0], dtype=torch.float64) / math.sqrt(2))  # std > 1: the z-score
+    assert torch.allclose(z[1], torch.tensor([-0.1, 0.1], dtype=torch.float64))  # std 0.141 < 1: divided by 1
+    assert torch.equal(z[2], torch.zeros(2, dtype=torch.float64))
+    plain = standardize_rewards(r)
+    assert torch.allclose(plain[1], torch.tensor([-1.0, 1.0], dtype=torch.float64) / math.sqrt(2), atol=1e-5)
+    assert torch.equal(standardize_rewards(r, 0.0), plain)  # 0: the z-score, bit for bit
+
+
 def test_preference_options_are_checked():
     from hitl.config import HitlConfig
     from sim.config import ConfigError
 
     for bad, why in [(dict(h_weight_decay=-1.0), "h_weight_decay"), (dict(h_shift=5), "h_shift"),
                      (dict(pessimism=float("nan")), "pessimism"), (dict(alpha_max=0.0), "alpha_max"),
-                     (dict(pessimism=1.0, ensemble=1, selection="random"), "ensemble of at least 2")]:
+                     (dict(pessimism=1.0, ensemble=1, selection="random"), "ensemble of at least 2"),
+                     (dict(h_std_floor=-0.5), "h_std_floor"), (dict(h_std_floor=float("inf")), "h_std_floor")]:
         with pytest.raises(ConfigError, match=why):
             HitlConfig(**bad)
 

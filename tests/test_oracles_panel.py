@@ -116,3 +116,17 @@ def test_malformed_files_name_the_file_and_problem(tmp_path):
     typo.write_text(json.dumps({"users": [good_user(axes={"slant": {"target": "upright"}})]}))
     with pytest.raises(PanelError, match=r"typo.json: users\[0\] \('Zoe'\)\.axes\.slant\.target: expected a number"):
         load_panel(typo)
+
+
+def test_the_unseen_panel_is_ten_other_users_with_a_near_indifferent_one():
+    """oracles/panels/unseen.toml: the second panel that claims are checked on (never tuned on)."""
+    from pathlib import Path
+
+    import oracles
+    from oracles import load_panel
+
+    unseen = load_panel(Path(oracles.__file__).parent / "panels" / "unseen.toml")
+    default = load_panel()
+    assert len(unseen) == 10 and not {u.name for u in unseen} & {u.name for u in default}
+    quinn = next(u for u in unseen if u.name == "Quinn")
+    assert sum(a.weight for a in quinn.axes) < 0.1 * min(sum(a.weight for a in u.axes) for u in default)

@@ -10,11 +10,12 @@ from hitl.strokes.adversarial import MinibatchDiscrimination, Written, start_rew
 from hitl.strokes.gan import GanHyper, StrokeGAN
 from sim.fast_writer import FastWriter
 from sim.strokes.dataset import StrokeSet
+from studies.metrics import variety
 from studies.strokes import gan as gan_study
 from studies.strokes import lstm as lstm_study
 from studies.strokes.bench import prepare, real_tip_paths
 from studies.strokes.measures import (direction_agreement, direction_fraction, distinct, thickness_profiles,
-                                      thickness_variation, variety)
+                                      thickness_variation)
 from studies.strokes.training import Selection
 
 

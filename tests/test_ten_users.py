@@ -22,6 +22,9 @@ from studies.ten_users.train import true_utility_reward
 REDUCED = dict(users="Ada,Ben,Eve", numerals="1,7", seeds="0,1", samples=300, groups=2,
                efficiency_users=1, efficiency_numerals=1, efficiency_rounds=4, permutations=500, progress=False)
 HITL = HitlConfig(T=200, H=100, S=5, K=10, N=32, h_steps=10)
+# issue 16's floors on this reduced study, below what it measured (readability 0.959-0.981 per user,
+# worst run's variety 0.512-0.613, H's agreement with the true utility 0.646-0.805)
+READABLE, VARIED, AGREES = 0.90, 0.45, 0.55
 
 
 @pytest.fixture(scope="module")
@@ -40,6 +43,23 @@ def test_styles_diverge_and_follow_their_users(reduced):
                  "samples.png", "learning_curves.png", "query_efficiency.png", "divergence.png"):
         assert (out / "a" / name).exists(), name
     assert "Table 3" in (out / "a" / "report.md").read_text()
+
+
+def test_the_writing_stays_a_numeral_and_stays_varied(reduced):
+    """Issue 16's rulers on the reduced study: the independent reader's readability, each
+    preference run's variety against the discriminator-only run and H's agreement with its
+    user's true utility, above floors measured on it (with margin); the D-only run's variety
+    against itself exactly 1."""
+    out, f = reduced
+    rows = (out / "a" / "rulers.csv").read_text().splitlines()
+    assert len(rows) == 1 + 4 * 2 * 2  # three users and the D-only model, two numerals, two seeds
+    assert f["variety_vs_nopref"]["nopref"] == 1.0 and f["variety_vs_nopref_min"]["nopref"] == 1.0
+    for user in ("Ada", "Ben", "Eve"):
+        assert 0.0 <= f["readability_min"][user] <= f["readability"][user] <= 1.0
+        assert f["readability"][user] >= READABLE, (user, f["readability"])
+        assert f["variety_vs_nopref_min"][user] >= VARIED, (user, f["variety_vs_nopref_min"])
+        assert f["h_accuracy"][user] >= AGREES, (user, f["h_accuracy"])
+    assert "Does the writing stay a numeral" in (out / "a" / "report.md").read_text()
 
 
 def test_without_preference_model_is_closest_to_mnist(reduced):

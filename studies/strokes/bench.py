@@ -23,9 +23,8 @@ from hitl.strokes.adversarial import Written
 from sim.classifier import GlyphClassifier, cached_classifier
 from sim.config import ConfigError
 from sim.strokes.dataset import StrokeSet, load_strokes
-from studies.metrics import FeatureExtractor, fid, kid
-from studies.strokes.measures import (direction_fraction, distinct, human_paths, thickness_profiles,
-                                      thickness_variation, variety)
+from studies.metrics import FeatureExtractor, fid, kid, variety
+from studies.strokes.measures import direction_fraction, distinct, human_paths, thickness_profiles, thickness_variation
 
 TEST_FRACTION = 0.25  # of each type's real strokes: held out for the reported FID
 VALIDATION_FRACTION = 0.125  # of each type's real strokes: model selection

@@ -7,7 +7,7 @@ variety of results was obtained based on the random vector of the c_0" and "some
 writing sequence was in accordance with human writing habits" (section 3.2).  Each measure here
 is defined so that the real strokes score what a human writer scores:
 
-* :func:`variety`: mean pairwise distance of the strokes' features in the judge's feature space
+* variety (:func:`studies.metrics.variety`, shared with the numerals study): mean pairwise distance of the strokes' features in the judge's feature space
   (FID's, :mod:`studies.strokes.bench`), over that of as many held-out real strokes of the type.
   Real against real scores about 1; a generator that writes one stroke for every noise (mode
   collapse) scores 0.  :func:`distinct` counts the pixel-distinct images among 64 (paper 001's
@@ -37,26 +37,7 @@ DIRECTION_NEIGHBOURS = 5  # the human strokes a written one is compared with
 THICKNESS_BINS = 10  # arc-length bins of a thickness profile
 
 
-# --------------------------------------------------------------------------- variety
-
-
-def mean_pairwise_distance(features: np.ndarray) -> float:
-    """Mean Euclidean distance over all pairs of rows of ``features [n, d]`` (float64)."""
-    f = np.asarray(features, np.float64)
-    if len(f) < 2:
-        raise ValueError("variety needs at least two strokes")
-    sq = (f * f).sum(1)
-    d2 = np.clip(sq[:, None] + sq[None] - 2 * f @ f.T, 0.0, None)
-    iu = np.triu_indices(len(f), 1)
-    return float(np.sqrt(d2[iu]).mean())
-
-
-def variety(written_features: np.ndarray, real_features: np.ndarray) -> float:
-    """Variety of written strokes relative to real ones (equal counts): ~1 for real strokes,
-    0 for a collapsed generator (every stroke the same)."""
-    if len(written_features) != len(real_features):
-        raise ValueError(f"variety compares equal counts; got {len(written_features)} and {len(real_features)}")
-    return mean_pairwise_distance(written_features) / mean_pairwise_distance(real_features)
+# --------------------------------------------------------------------------- distinct images
 
 
 def distinct(images: np.ndarray, n: int = 64) -> int:

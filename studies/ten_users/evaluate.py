@@ -3,6 +3,7 @@ from it (:func:`evaluate` -> :class:`Evaluation`), plus the query-efficiency exp
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -110,19 +111,73 @@ class Evaluation:
     survey_counts: dict
     h_acc: dict  # user -> H's held-out agreement with the true utility
     efficiency: dict = field(default_factory=dict)
+    # issue 16's rulers, per run (user or NOPREF, numeral, seed): the fraction of its samples an
+    # independent reader (studies.reader) reads as its numeral, and its variety (mean pairwise
+    # distance in the FID features) over the discriminator-only run's of the same numeral and seed
+    readability: dict = field(default_factory=dict)
+    variety: dict = field(default_factory=dict)
+    reader_ceiling: dict = field(default_factory=dict)  # numeral -> the reader's recall on held-out MNIST digits
+    nopref_variety_vs_mnist: dict = field(default_factory=dict)  # numeral -> D-only variety / MNIST's, mean over seeds
+    # how far each user's model moved from the D-only one: FID between a run's writing and the
+    # D-only run's of the same numeral and seed, mean over numerals and seeds; beside it the
+    # D-only model's own seed-to-seed FID (how far two D-only runs lie apart)
+    to_nopref: dict = field(default_factory=dict)
+    nopref_seed_fid: float = float("nan")
+
+    def per_user(self, what: dict, reduce=np.mean) -> dict:
+        """``reduce`` of a per-run ruler over each user's runs (numerals and seeds); NOPREF too."""
+        return {u: float(reduce([v for (w, _, _), v in what.items() if w == u])) for u in self.names + [NOPREF]
+                if any(w == u for (w, _, _) in what)}
 
     @property
     def divergence_ratio(self) -> float:
         return self.inter_mean / self.intra_mean if self.intra_mean and np.isfinite(self.intra_mean) else float("nan")
 
 
+def judge_numeral(job) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every oracle judges one numeral's sets ``{user or D_ONLY: images}``: its own-model win
+    rate against the D-only model, its survey grade, and its win rate against each other user
+    (``[users]``, ``[users]``, ``[users, users]``; the diagonal 0.5).  One process judges a
+    numeral whole, so the oracles' perception cache measures each set once for all judges."""
+    from oracles import survey
+
+    users, d, sets = job
+    names = [u.name for u in users]
+    wins = np.full((len(names), len(names)), 0.5)
+    w_nopref, g_idx = np.zeros(len(names)), np.zeros(len(names), int)
+    for i, u in enumerate(users):
+        w_nopref[i] = u.win_rate(sets[u.name], sets[D_ONLY], d)
+        g_idx[i] = GRADES.index(survey(u, sets[u.name], sets[D_ONLY], d))
+        for j, v in enumerate(names):
+            if i != j:
+                wins[i, j] = u.win_rate(sets[u.name], sets[v], d)
+    return w_nopref, g_idx, wins
+
+
+def _map_numerals(fn, jobs: list, workers: int):
+    """``fn`` over ``jobs`` in order: in ``workers`` spawned processes when there are several
+    of each (the judging is pure, so the numbers are the same either way), else here."""
+    if workers < 2 or len(jobs) < 2:
+        yield from map(fn, jobs)
+        return
+    from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing import get_context
+
+    from studies.ten_users.train import die_with_parent
+
+    with ProcessPoolExecutor(min(workers, len(jobs)), mp_context=get_context("spawn"),
+                             initializer=die_with_parent, initargs=(os.getpid(),)) as pool:
+        yield from pool.map(fn, jobs)
+
+
 def evaluation_steps(study: StudyConfig, images: dict) -> int:
     """Steps of :func:`evaluate` for its phase's progress: a set's features, then per numeral
-    its FID and KID, its divergence and its win rates, the permutation test, and the
-    query-efficiency rounds (random and active)."""
+    MNIST's features, the rulers (readability and variety, one step), per numeral its KID, its
+    divergence and its win rates, the permutation test, and the query-efficiency rounds (random
+    and active)."""
     nums = len(study.numeral_list())
     eff = 2 * study.efficiency_rounds if study.efficiency_users > 0 and study.efficiency_numerals > 0 else 0
-    return len(images) + nums + 3 * nums + 1 + eff
+    return len(images) + nums + 1 + 3 * nums + 1 + eff
 
 
 def evaluate(study: StudyConfig, cfg: HitlConfig, users, images: dict, meta: dict,
@@ -130,10 +185,10 @@ def evaluate(study: StudyConfig, cfg: HitlConfig, users, images: dict, meta: dic
     """Every number of the report from the runs' final writing; ``phase`` shows how far it is
     (:func:`evaluation_steps` steps) and changes nothing."""
     phase = phase or NoPhase()
-    from oracles import survey
     from sim.datasets import load_digits
     from studies.divergence import fid_matrix, permutation_test, ratio
-    from studies.metrics import FeatureExtractor, feature_stats, frechet_distance, kid
+    from studies.metrics import FeatureExtractor, feature_stats, frechet_distance, kid, variety
+    from studies.reader import KnnReader, heldout_recall
 
     data = load_digits()
     phase.stage("the FID features (digit classifier)")
@@ -153,6 +208,27 @@ def evaluate(study: StudyConfig, cfg: HitlConfig, users, images: dict, meta: dic
         mnist_feats[d] = fx(real[rng.choice(len(real), n, replace=False)])
         phase.advance()
     mnist_stats = {d: feature_stats(f) for d, f in mnist_feats.items()}
+
+    # issue 16's rulers: readability by an independent reader, variety against the D-only run
+    phase.stage("readability (kNN reader) and variety")
+    reader, ceiling = KnnReader.for_digits(data), heldout_recall(data=data)
+    readability, variety_of = {}, {}
+    for u in names + [D_ONLY]:
+        for d in nums:
+            for s in seeds:
+                run = run_name(u, d, s)
+                readability[(u or NOPREF, d, s)] = reader.readability(images[run][:n], d)
+                variety_of[(u or NOPREF, d, s)] = variety(feats[run], feats[run_name(D_ONLY, d, s)])
+    phase.advance()
+    ceiling = {d: ceiling[d] for d in nums}
+    stats = {k: feature_stats(f) for k, f in feats.items()}
+    to_nopref = {u: float(np.mean([frechet_distance(*stats[run_name(u, d, s)], *stats[run_name(D_ONLY, d, s)])
+                                   for d in nums for s in seeds])) for u in names}
+    seed_pairs = [(a, b) for i, a in enumerate(seeds) for b in seeds[i + 1:]]
+    nopref_seed_fid = float(np.mean([frechet_distance(*stats[run_name(D_ONLY, d, a)], *stats[run_name(D_ONLY, d, b)])
+                                     for d in nums for a, b in seed_pairs])) if seed_pairs else float("nan")
+    nopref_vs_mnist = {d: float(np.mean([variety(feats[run_name(D_ONLY, d, s)], mnist_feats[d]) for s in seeds]))
+                       for d in nums}
 
     def fid_mnist(user, d, s):
         return frechet_distance(*feature_stats(feats[run_name(user, d, s)]), *mnist_stats[d])
@@ -203,15 +279,11 @@ def evaluate(study: StudyConfig, cfg: HitlConfig, users, images: dict, meta: dic
     w_nopref = np.zeros((len(names), len(nums)))
     g_idx = np.zeros((len(names), len(nums)), int)
     phase.stage("win rates and the survey (every oracle judges)")
-    for t, d in enumerate(nums):
+    jobs = [(users, d, {v: np.concatenate([images[run_name(v, d, s)] for s in seeds]) for v in names + [D_ONLY]})
+            for d in nums]
+    for t, (w_n, g, w) in enumerate(_map_numerals(judge_numeral, jobs, study.workers)):
         phase.advance()
-        sets = {v: np.concatenate([images[run_name(v, d, s)] for s in seeds]) for v in names + [D_ONLY]}
-        for i, u in enumerate(users):
-            w_nopref[i, t] = u.win_rate(sets[u.name], sets[D_ONLY], d)
-            g_idx[i, t] = GRADES.index(survey(u, sets[u.name], sets[D_ONLY], d))
-            for j, v in enumerate(names):
-                if i != j:
-                    wins[i, j, t] = u.win_rate(sets[u.name], sets[v], d)
+        w_nopref[:, t], g_idx[:, t], wins[:, :, t] = w_n, g, w
     # NaN: no decisive comparison for a numeral
     win_nopref = {u: float(np.nanmean(w_nopref[i])) for i, u in enumerate(names)}
     grades = {u: GRADES[int(np.median(g_idx[i]))] for i, u in enumerate(names)}
@@ -230,4 +302,5 @@ def evaluate(study: StudyConfig, cfg: HitlConfig, users, images: dict, meta: dic
     survey_counts = {g: sum(1 for v in grades.values() if v == g) for g in GRADES}
     per_numeral = [[d, *ratio(m, labels)] for d, m in zip(nums, mats)]  # one seed: intra and ratio NaN
     return Evaluation(names, nums, seeds, n, t3, t3_headers, t3_rows, kid_rows, nopref_best, inter_user,
-                      perm, inter_mean, intra_mean, per_numeral, win_nopref, win_matrix, grades, survey_counts, h_acc, eff)
+                      perm, inter_mean, intra_mean, per_numeral, win_nopref, win_matrix, grades, survey_counts, h_acc, eff,
+                      readability, variety_of, ceiling, nopref_vs_mnist, to_nopref, nopref_seed_fid)

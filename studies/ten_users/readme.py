@@ -105,6 +105,28 @@ def h_accuracy_line(f: dict) -> str:
             f"{hi} {acc[hi]:.2f}).")
 
 
+def rulers_line(f: dict) -> str:
+    """Issue 16's rulers: readability by the independent reader and variety against the D-only run."""
+    if "readability" not in f:
+        return "Readability and variety: not in these findings (measured since issue 16's rulers landed)."
+    read = {u: v for u, v in f["readability"].items() if u != NOPREF}
+    var = {u: v for u, v in f["variety_vs_nopref"].items() if u != NOPREF}
+    lo, hi = min(read, key=read.get), max(read, key=read.get)
+    ceil = f["reader_ceiling"].values()
+    vlo, vhi = min(var, key=var.get), max(var, key=var.get)
+    worst = min((v, u) for u, v in f["variety_vs_nopref_min"].items() if u != NOPREF)
+    runs = sum(1 for r in f["answers"] if r.split("/")[0] != NOPREF) or len(read)
+    return (f"Readability (the independent kNN reader, recall {min(ceil):.2f}-{max(ceil):.2f} on held-out MNIST): "
+            f"users' writing {read[lo]:.2f}-{read[hi]:.2f} ({lo} {read[lo]:.2f}, {hi} {read[hi]:.2f}; worst run "
+            f"{min(f['readability_min'][u] for u in read):.2f}), the without-preference model "
+            f"{f['readability'][NOPREF]:.2f}.  Variety against the without-preference run: {var[vlo]:.2f}-"
+            f"{var[vhi]:.2f} ({vlo} {var[vlo]:.2f}, {vhi} {var[vhi]:.2f}), worst run {worst[0]:.2f} ({worst[1]}); "
+            f"{f['runs_below_half_variety']} of {runs} preference runs below 0.5."
+            + (f"  FID to the without-preference model (same numeral and seed): {min(f['fid_to_nopref'].values()):.0f}-"
+               f"{max(f['fid_to_nopref'].values()):.0f} ({min(f['fid_to_nopref'], key=f['fid_to_nopref'].get)} nearest); "
+               f"its own two seeds lie {f['nopref_seed_fid']:.0f} apart." if f.get("fid_to_nopref") else ""))
+
+
 def cost_line(f: dict) -> str:
     cpu = f.get("cpu_seconds") or {}
     if not cpu:
@@ -131,7 +153,7 @@ def cost_line(f: dict) -> str:
 
 def readme_text(path: str | Path) -> str:
     f, by_numeral = load(path)
-    return "\n\n".join([claims_table(f, by_numeral), h_accuracy_line(f), cost_line(f)]) + "\n"
+    return "\n\n".join([claims_table(f, by_numeral), h_accuracy_line(f), rulers_line(f), cost_line(f)]) + "\n"
 
 
 def main(argv=None) -> None:

@@ -25,7 +25,27 @@ def findings_of(ev: Evaluation, meta: dict) -> dict:
         "permutation": ev.perm, "win_rate_vs_nopref": ev.win_nopref, "win_matrix": ev.win_matrix.tolist(),
         "survey": ev.grades, "h_accuracy": ev.h_acc, "table3": {f"{u}/{d}": v for (u, d), v in ev.t3.items()},
         "query_efficiency": ev.efficiency, "answers": meta["answers"],
+        **rulers_of(ev),
     }
+
+
+def rulers_of(ev: Evaluation) -> dict:
+    """Issue 16's rulers in ``findings.json``: per user (and the D-only model) the mean and the
+    worst run of the independent reader's readability and of the variety against the D-only run."""
+    if not ev.readability:
+        return {}
+    return {"readability": ev.per_user(ev.readability), "readability_min": ev.per_user(ev.readability, np.min),
+            "reader_ceiling": {str(d): v for d, v in ev.reader_ceiling.items()},
+            "variety_vs_nopref": ev.per_user(ev.variety), "variety_vs_nopref_min": ev.per_user(ev.variety, np.min),
+            "runs_below_half_variety": sum(1 for (u, _, _), v in ev.variety.items() if u != NOPREF and v < 0.5),
+            "nopref_variety_vs_mnist": {str(d): v for d, v in ev.nopref_variety_vs_mnist.items()},
+            "fid_to_nopref": ev.to_nopref, "nopref_seed_fid": ev.nopref_seed_fid}
+
+
+def ruler_rows(ev: Evaluation) -> list[list]:
+    """``rulers.csv``: one row per run."""
+    return [[run_name("" if u == NOPREF else u, d, s), u, d, s, ev.readability[(u, d, s)], ev.variety[(u, d, s)]]
+            for (u, d, s) in ev.readability]
 
 
 def write_tables(ev: Evaluation, out: Path) -> None:
@@ -38,6 +58,9 @@ def write_tables(ev: Evaluation, out: Path) -> None:
     write_csv(out / "table2_survey.csv", ["participants", *GRADES], [[len(names), *ev.survey_counts.values()]])
     write_csv(out / "divergence_by_numeral.csv", ["numeral", "inter-user FID", "intra-user FID", "ratio"],
               ev.per_numeral)
+    if ev.readability:
+        write_csv(out / "rulers.csv", ["run", "user", "numeral", "seed", "readability", "variety vs without preference"],
+                  ruler_rows(ev))
     eff = ev.efficiency
     if eff:
         write_csv(out / "query_efficiency.csv", ["answers", "random", "active"],
@@ -174,6 +197,24 @@ def report_document(study: StudyConfig, cfg: HitlConfig, ev: Evaluation, meta: d
     doc.para("Each oracle grades each numeral by the rule of `oracles.survey` and reports the median grade.")
     doc.table(["user", "grade", "own win rate vs without preference", "H held-out accuracy"],
               [[u, grades[u], win_nopref[u], h_acc[u]] for u in names])
+    if ev.readability:
+        read, read_min = ev.per_user(ev.readability), ev.per_user(ev.readability, np.min)
+        var, var_min = ev.per_user(ev.variety), ev.per_user(ev.variety, np.min)
+        doc.heading("Does the writing stay a numeral, and varied?")
+        doc.para("Readability: the fraction of a run's samples that an independent reader (`studies.reader`: "
+                 "5 nearest MNIST digits on blurred pixels, neither the FID network nor the oracles' legibility "
+                 f"judge) reads as the run's numeral; the reader's own recall on held-out MNIST is "
+                 f"{min(ev.reader_ceiling.values()):.2f}-{max(ev.reader_ceiling.values()):.2f} per numeral. "
+                 "Variety: the mean pairwise distance of a run's samples in the FID features over that of the "
+                 "without-preference run of the same numeral and seed (1: as varied; 0: one glyph for every z). "
+                 "Per run: `rulers.csv`.")
+        doc.para("How far each model moved from the without-preference one: the FID between a run's writing and "
+                 "the without-preference run's of the same numeral and seed (mean over numerals and seeds); for "
+                 f"scale, two seeds of the without-preference model lie {ev.nopref_seed_fid:.0f} apart.")
+        doc.table(["user", "readability (mean)", "worst run", "variety vs without preference (mean)", "worst run",
+                   "FID to without preference"],
+                  [[u, read[u], read_min[u], var[u], var_min[u], ev.to_nopref[u]] for u in names]
+                  + [["without preference", read[NOPREF], read_min[NOPREF], 1.0, 1.0, ""]])
     doc.heading("Divergence of styles")
     doc.para("Mean FID between users' writing over numerals (diagonal: between two seeds of the same user): "
              "`divergence_matrix.csv`; per numeral: `divergence_by_numeral.csv`.")
