@@ -22,6 +22,11 @@ default to a better variant and keep the faithful one selectable (``HitlConfig.p
   from 0.80 to 0.85 on average, measured).
 * ``h_steps=20, h_replay=True``: Algorithm 1 takes one Adam step on the K new pairs each time
   (29 steps in a whole run); we take 20 steps on minibatches of 32 of every answer so far.
+* ``alpha_max=0.7``: eq. 13 takes alpha to 1, where G's reward is H's alone and nothing in it
+  knows what handwriting looks like, so G drifts to whatever H mis-scores; we keep alpha <= 0.7
+  (D keeps 0.3 of the reward, a floor on D's weight as RLHF keeps a KL term to its reference).
+  Measured at full scale: the divergence ratio 1.71 -> 1.84, the weakest own-model win rate
+  0.67 -> 0.72, the users' FID against MNIST 305 -> 226.
 * ``selection="active", ensemble=3``: Algorithm 1 line 5 picks the K pairs at random; we pick
   the pairs the three bootstrapped preference networks disagree on most, and reward G with
   their mean (an ensemble is harder for G to exploit than one network).
@@ -66,7 +71,7 @@ class HitlConfig:
     selection: str = "active"  # "random" (Algorithm 1, line 5) or "active" (ensemble disagreement)
     ensemble: int = 3  # preference networks per run (>= 2 for active selection); r^HP is their mean
     pessimism: float = 0.0  # r^HP = ensemble mean - pessimism * ensemble std (ours, 0: the mean)
-    alpha_max: float = 1.0  # eq. 12's alpha never above this: D keeps 1 - alpha_max of the reward (ours)
+    alpha_max: float = 0.7  # eq. 12's alpha never above this: D keeps 1 - alpha_max of the reward (ours; paper: 1)
     h_std_floor: float = 0.0  # standardized r^HP divided by max(its batch std, this), in H's logit units (ours, 0: z-score)
     writer: str = "fast"  # "fast" or "arm"
     checkpoint_every: int = 50
@@ -123,7 +128,7 @@ class HitlConfig:
     def paper(cls, **overrides) -> "HitlConfig":
         """The faithful variant of paper 000 (eq. 11-13, Algorithm 1 as printed)."""
         base = dict(alpha="paper", reward_scale="paper", baseline="none", h_steps=1, h_replay=False, diversity=0.0,
-                    diversity_fade=False, selection="random", ensemble=1)
+                    diversity_fade=False, selection="random", ensemble=1, alpha_max=1.0)
         return cls(**{**base, **overrides})
 
     @property

@@ -197,7 +197,7 @@ def test_config_names_bad_fields_and_values():
     with pytest.raises(ConfigError, match="diversity_k"):
         HitlConfig(N=16, K=4, diversity_k=16)
     paper = HitlConfig.paper()
-    assert paper.alpha == "paper" and paper.h_steps == 1 and paper.diversity == 0.0 and not paper.diversity_fade
+    assert paper.alpha == "paper" and paper.h_steps == 1 and paper.diversity == 0.0 and not paper.diversity_fade and paper.alpha_max == 1.0
 
 
 def test_pessimistic_reward_is_the_ensembles_lower_bound():

@@ -22,8 +22,9 @@ from studies.ten_users.train import true_utility_reward
 REDUCED = dict(users="Ada,Ben,Eve", numerals="1,7", seeds="0,1", samples=300, groups=2,
                efficiency_users=1, efficiency_numerals=1, efficiency_rounds=4, permutations=500, progress=False)
 HITL = HitlConfig(T=200, H=100, S=5, K=10, N=32, h_steps=10)
-# issue 16's floors on this reduced study, below what it measured (readability 0.959-0.981 per user,
-# worst run's variety 0.512-0.613, H's agreement with the true utility 0.646-0.805)
+# issue 16's floors on this reduced study, below what it measured with the defaults (alpha_max 0.7):
+# readability 0.971-0.993 per user, worst run's variety 0.543-0.758, H's agreement with the true
+# utility 0.674-0.826 (with alpha_max 1: 0.959-0.981, 0.512-0.613, 0.646-0.805)
 READABLE, VARIED, AGREES = 0.90, 0.45, 0.55
 
 
@@ -60,6 +61,24 @@ def test_the_writing_stays_a_numeral_and_stays_varied(reduced):
         assert f["variety_vs_nopref_min"][user] >= VARIED, (user, f["variety_vs_nopref_min"])
         assert f["h_accuracy"][user] >= AGREES, (user, f["h_accuracy"])
     assert "Does the writing stay a numeral" in (out / "a" / "report.md").read_text()
+
+
+def test_a_near_indifferent_users_model_stays_near_the_discriminator_only_one(tmp_path):
+    """Quinn (the unseen panel's near-indifferent user, slant at weight 0.3) answers mostly Both:
+    their model must lie nearer the discriminator-only model than that model's two seeds lie
+    to each other.  Measured here: 0.73x with the defaults, 1.16x with alpha_max 1 (eq. 13's
+    alpha -> 1: G then follows H's noise alone), so the test fails without the floor on D's
+    weight."""
+    from pathlib import Path
+
+    import oracles
+
+    panel = str(Path(oracles.__file__).parent / "panels" / "unseen.toml")
+    f = run_study(StudyConfig(out=str(tmp_path / "q"), workers=2, panel=panel, users="Quinn", numerals="1,7",
+                              seeds="0,1", samples=300, groups=2, efficiency_users=0, permutations=100,
+                              progress=False), HITL)
+    assert f["fid_to_nopref"]["Quinn"] <= f["nopref_seed_fid"], (f["fid_to_nopref"], f["nopref_seed_fid"])
+    assert f["readability"]["Quinn"] >= READABLE and f["variety_vs_nopref_min"]["Quinn"] >= 0.7  # measured 0.97, 0.82
 
 
 def test_without_preference_model_is_closest_to_mnist(reduced):
@@ -195,6 +214,8 @@ def test_the_readme_tables_are_generated_from_the_findings(reduced, capsys):
     total += f["cpu_seconds"]["evaluation"] + f["cpu_seconds"]["report"]
     assert f"Cost: {total:,.0f} CPU-seconds" in text
     assert "peak memory" in text and "on disk" in text
+    read = {u: v for u, v in f["readability"].items() if u != "nopref"}
+    assert "Readability (the independent kNN reader" in text and f"{min(read.values()):.2f}-{max(read.values()):.2f}" in text
     with pytest.raises(SystemExit) as exc:
         main([str(out / "nowhere")])
     assert exc.value.code == 2 and "no such file" in capsys.readouterr().err

@@ -3,7 +3,6 @@ from it (:func:`evaluate` -> :class:`Evaluation`), plus the query-efficiency exp
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -137,8 +136,11 @@ class Evaluation:
 def judge_numeral(job) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Every oracle judges one numeral's sets ``{user or D_ONLY: images}``: its own-model win
     rate against the D-only model, its survey grade, and its win rate against each other user
-    (``[users]``, ``[users]``, ``[users, users]``; the diagonal 0.5).  One process judges a
-    numeral whole, so the oracles' perception cache measures each set once for all judges."""
+    (``[users]``, ``[users]``, ``[users, users]``; the diagonal 0.5).  Numeral by numeral, so
+    that the oracles' perception cache measures each set once for all judges.  (Judging the
+    numerals in two processes measured no faster on the 2-core machine, 154 s against 151 s of
+    wall time for the default study's evaluation: the one process already keeps both cores
+    busy, 270 CPU s in 151 s.)"""
     from oracles import survey
 
     users, d, sets = job
@@ -152,22 +154,6 @@ def judge_numeral(job) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             if i != j:
                 wins[i, j] = u.win_rate(sets[u.name], sets[v], d)
     return w_nopref, g_idx, wins
-
-
-def _map_numerals(fn, jobs: list, workers: int):
-    """``fn`` over ``jobs`` in order: in ``workers`` spawned processes when there are several
-    of each (the judging is pure, so the numbers are the same either way), else here."""
-    if workers < 2 or len(jobs) < 2:
-        yield from map(fn, jobs)
-        return
-    from concurrent.futures import ProcessPoolExecutor
-    from multiprocessing import get_context
-
-    from studies.ten_users.train import die_with_parent
-
-    with ProcessPoolExecutor(min(workers, len(jobs)), mp_context=get_context("spawn"),
-                             initializer=die_with_parent, initargs=(os.getpid(),)) as pool:
-        yield from pool.map(fn, jobs)
 
 
 def evaluation_steps(study: StudyConfig, images: dict) -> int:
@@ -279,9 +265,9 @@ def evaluate(study: StudyConfig, cfg: HitlConfig, users, images: dict, meta: dic
     w_nopref = np.zeros((len(names), len(nums)))
     g_idx = np.zeros((len(names), len(nums)), int)
     phase.stage("win rates and the survey (every oracle judges)")
-    jobs = [(users, d, {v: np.concatenate([images[run_name(v, d, s)] for s in seeds]) for v in names + [D_ONLY]})
-            for d in nums]
-    for t, (w_n, g, w) in enumerate(_map_numerals(judge_numeral, jobs, study.workers)):
+    jobs = ((users, d, {v: np.concatenate([images[run_name(v, d, s)] for s in seeds]) for v in names + [D_ONLY]})
+            for d in nums)  # one numeral's sets in memory at a time
+    for t, (w_n, g, w) in enumerate(map(judge_numeral, jobs)):
         phase.advance()
         w_nopref[:, t], g_idx[:, t], wins[:, :, t] = w_n, g, w
     # NaN: no decisive comparison for a numeral
