@@ -109,33 +109,22 @@ def _train_autoencoder(k: int, seed: int):
 @lru_cache(maxsize=4)
 def _cached_encoder(k: int, seed: int):
     import hashlib
-    import os
 
     import torch
 
-    from sim.classifier import cache_dir
+    from sim.classifier import cache_dir, cached_module
+
+    def train():
+        with torch.random.fork_rng():
+            threads = torch.get_num_threads()
+            torch.set_num_threads(1)
+            try:
+                return _train_autoencoder(k, seed)
+            finally:
+                torch.set_num_threads(threads)
 
     tag = hashlib.sha1(f"autoencoder/{k}/{seed}/{AE_EPOCHS}/v1".encode()).hexdigest()[:16]
-    path = cache_dir() / f"style-autoencoder-{tag}.pt"
-    enc, _ = _autoencoder_modules(k)
-    if path.exists():
-        try:
-            enc.load_state_dict(torch.load(path, weights_only=True))
-            return enc.eval()
-        except Exception:  # a stale or truncated cache entry: retrain and overwrite
-            pass
-    with torch.random.fork_rng():
-        threads = torch.get_num_threads()
-        torch.set_num_threads(1)
-        try:
-            enc = _train_autoencoder(k, seed)
-        finally:
-            torch.set_num_threads(threads)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(f".tmp{os.getpid()}")
-    torch.save(enc.state_dict(), tmp)
-    os.replace(tmp, path)
-    return enc
+    return cached_module(cache_dir() / f"style-autoencoder-{tag}.pt", lambda: _autoencoder_modules(k)[0], train)
 
 
 def style_autoencoder(k: int = 16, seed: int = 0):

@@ -121,18 +121,24 @@ def cached_classifier(role: str, images, labels, n_classes: int = 10, seed: int 
     h = hashlib.sha1()
     for part in (role.encode(), images.tobytes(), labels.tobytes(), f"{n_classes}/{seed}/{epochs}/v1".encode()):
         h.update(part)
-    path = cache_dir() / f"{role}-{h.hexdigest()[:16]}.pt"
+    return cached_module(cache_dir() / f"{role}-{h.hexdigest()[:16]}.pt", lambda: GlyphClassifier(n_classes),
+                         lambda: train_classifier(images, labels, n_classes, seed=seed, epochs=epochs,
+                                                  progress=progress))
+
+
+def cached_module(path: Path, empty, train) -> torch.nn.Module:
+    """A trained module kept on disk: ``empty()`` with the weights at ``path`` (weights_only), or
+    ``train()``'s module, saved there atomically.  Returned in eval mode."""
     if path.exists():
-        model = GlyphClassifier(n_classes)
+        model = empty()
         try:
             model.load_state_dict(torch.load(path, weights_only=True))
-            model.eval()
-            return model
+            return model.eval()
         except Exception:  # a stale or truncated cache entry: retrain and overwrite
             pass
-    model = train_classifier(images, labels, n_classes, seed=seed, epochs=epochs, progress=progress)
+    model = train()
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(f".tmp{os.getpid()}")
     torch.save(model.state_dict(), tmp)
     os.replace(tmp, path)
-    return model
+    return model.eval()

@@ -13,6 +13,7 @@ from sim.fast_writer import FastWriter
 from sim.robots import ARMS
 from sim.trajectory import BoardMapping, TrajectoryError
 from sim.writers import make_writer
+from tests_support import assert_writes_deterministic_and_batch_free
 
 
 @pytest.fixture(scope="module")
@@ -156,15 +157,7 @@ def test_unreachable_waypoints_are_clamped_and_flagged_never_raised(arm):
 
 
 def test_writes_are_deterministic_and_do_not_depend_on_the_batch(writers):
-    w = writers["writer4"]
-    xi = random_trajectories(8, seed=9)
-    a = w.write(xi)
-    b = w.write(xi)
-    np.testing.assert_array_equal(a.tip_paths, b.tip_paths)
-    np.testing.assert_array_equal(a.images, b.images)
-    alone = w.write(xi[5:6])
-    np.testing.assert_array_equal(alone.tip_paths[0], a.tip_paths[5])
-    np.testing.assert_array_equal(alone.images[0], a.images[5])
+    assert_writes_deterministic_and_batch_free(writers["writer4"], random_trajectories(8, seed=9), 5)
 
 
 def test_servo_jitter_is_seeded():

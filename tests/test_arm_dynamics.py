@@ -11,6 +11,7 @@ from sim.arm import ArmWriter
 from sim.calibration import calibrate, image_iou, random_trajectories
 from sim.dynamics import ArmDynamics, reference, waypoint_phase
 from sim.fast_writer import FastWriter
+from tests_support import assert_writes_deterministic_and_batch_free
 
 LEARNED = Path(__file__).parent / "data" / "learned_trajectories.npz"
 
@@ -124,14 +125,7 @@ def test_contact_force_positive_exactly_while_inking_and_a_spring_in_between(arm
 
 
 def test_writes_are_deterministic_and_do_not_depend_on_the_batch(arm):
-    xi = random_trajectories(5, seed=9)
-    a = arm.write(xi)
-    b = arm.write(xi)
-    np.testing.assert_array_equal(a.tip_paths, b.tip_paths)
-    np.testing.assert_array_equal(a.images, b.images)
-    alone = arm.write(xi[3:4])
-    np.testing.assert_array_equal(alone.tip_paths[0], a.tip_paths[3])
-    np.testing.assert_array_equal(alone.images[0], a.images[3])
+    a = assert_writes_deterministic_and_batch_free(arm, random_trajectories(5, seed=9), 3)
     assert a.tip_paths.shape == (5, arm.path_len, 3)
 
 

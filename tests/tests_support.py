@@ -40,3 +40,14 @@ def ink_run_specs():
 def checkpointing_config():
     """A short Algorithm 2 (T=40, 5 pairs a round every 2 iterations) that checkpoints every 6."""
     return HitlConfig(T=40, H=4, S=2, K=5, N=16, checkpoint_every=6, h_steps=3, seed=11)
+
+
+def assert_writes_deterministic_and_batch_free(writer, xi, k: int):
+    """``writer`` writes ``xi`` the same twice, and its k-th numeral alone as within the batch."""
+    a, b = writer.write(xi), writer.write(xi)
+    np.testing.assert_array_equal(a.tip_paths, b.tip_paths)
+    np.testing.assert_array_equal(a.images, b.images)
+    alone = writer.write(xi[k:k + 1])
+    np.testing.assert_array_equal(alone.tip_paths[0], a.tip_paths[k])
+    np.testing.assert_array_equal(alone.images[0], a.images[k])
+    return a

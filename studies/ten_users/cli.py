@@ -23,7 +23,7 @@ from sim.errors import Parser, one_error_path
 from sim.files import Lock, remove_stale_temps, write_atomic
 from sim.progress import Phase, display_mode
 from studies.ten_users.config import StudyConfig, hitl_config
-from studies.ten_users.cost import cpu_seconds, memory_summary, peak_rss_bytes
+from studies.ten_users.cost import memory_summary, peak_rss_bytes
 from studies.ten_users.evaluate import evaluate, evaluation_steps, load_results
 from studies.ten_users.plan import LOCK, LOG, plan_jobs, plan_runs
 from studies.ten_users.progress import StudyMonitor
@@ -137,12 +137,12 @@ def run_study(study: StudyConfig, base: HitlConfig | None = None) -> dict:
             dirs = run_training(study, jobs)
         t_train = time.time() - t0
         images, meta = load_results(dirs)
-        t1, c1 = time.time(), cpu_seconds()
+        t1, c1 = time.time(), time.process_time()
         with Phase("evaluation", evaluation_steps(study, images), mode) as phase:
             ev = evaluate(study, cfg, users, images, meta, phase)
-        t2, c2 = time.time(), cpu_seconds()
-        # CPU seconds: each group's parts of Algorithm 2 (summed over groups), then the
-        # evaluation's (this process and its judging processes) and the report's
+        t2, c2 = time.time(), time.process_time()
+        # CPU seconds: each group's parts of Algorithm 2 (summed over groups), then this
+        # process's evaluation and report
         parts: dict[str, float] = {}
         for g in meta["cpu_seconds"]:
             for k, v in g.items():
@@ -154,10 +154,9 @@ def run_study(study: StudyConfig, base: HitlConfig | None = None) -> dict:
             findings = write_report(study, cfg, ev, images, meta, out, users=users, cost=cost, phase=phase)
         findings["wall_seconds"] = {"training": t_train, "evaluation": t2 - t1, "report": time.time() - t2,
                                     "total": time.time() - t0}
-        findings["cpu_seconds"] = {**cost["cpu_seconds"], "report": cpu_seconds() - c2}
+        findings["cpu_seconds"] = {**cost["cpu_seconds"], "report": time.process_time() - c2}
         write_atomic(out / "findings.json", json.dumps(findings, indent=1, default=float).encode())
     return findings
-
 
 
 def parse_configs(args) -> tuple[StudyConfig, HitlConfig]:

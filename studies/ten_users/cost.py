@@ -20,15 +20,6 @@ def peak_rss_bytes() -> int:
     return int(peak if sys.platform == "darwin" else peak * 1024)
 
 
-def cpu_seconds() -> float:
-    """CPU seconds of this process and of its children that have ended (the evaluation's judging
-    processes; the training workers too, once their pool has closed): take differences."""
-    import time
-
-    ch = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return time.process_time() + ch.ru_utime + ch.ru_stime
-
-
 def disk_bytes(path: str | Path) -> int:
     """Bytes of the files under ``path`` (their sizes; links not followed)."""
     total = 0

@@ -133,29 +133,6 @@ class Evaluation:
         return self.inter_mean / self.intra_mean if self.intra_mean and np.isfinite(self.intra_mean) else float("nan")
 
 
-def judge_numeral(job) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Every oracle judges one numeral's sets ``{user or D_ONLY: images}``: its own-model win
-    rate against the D-only model, its survey grade, and its win rate against each other user
-    (``[users]``, ``[users]``, ``[users, users]``; the diagonal 0.5).  Numeral by numeral, so
-    that the oracles' perception cache measures each set once for all judges.  (Judging the
-    numerals in two processes measured no faster on the 2-core machine, 154 s against 151 s of
-    wall time for the default study's evaluation: the one process already keeps both cores
-    busy, 270 CPU s in 151 s.)"""
-    from oracles import survey
-
-    users, d, sets = job
-    names = [u.name for u in users]
-    wins = np.full((len(names), len(names)), 0.5)
-    w_nopref, g_idx = np.zeros(len(names)), np.zeros(len(names), int)
-    for i, u in enumerate(users):
-        w_nopref[i] = u.win_rate(sets[u.name], sets[D_ONLY], d)
-        g_idx[i] = GRADES.index(survey(u, sets[u.name], sets[D_ONLY], d))
-        for j, v in enumerate(names):
-            if i != j:
-                wins[i, j] = u.win_rate(sets[u.name], sets[v], d)
-    return w_nopref, g_idx, wins
-
-
 def evaluation_steps(study: StudyConfig, images: dict) -> int:
     """Steps of :func:`evaluate` for its phase's progress: a set's features, then per numeral
     MNIST's features, the rulers (readability and variety, one step), per numeral its KID, its
@@ -171,6 +148,7 @@ def evaluate(study: StudyConfig, cfg: HitlConfig, users, images: dict, meta: dic
     """Every number of the report from the runs' final writing; ``phase`` shows how far it is
     (:func:`evaluation_steps` steps) and changes nothing."""
     phase = phase or NoPhase()
+    from oracles import survey
     from sim.datasets import load_digits
     from studies.divergence import fid_matrix, permutation_test, ratio
     from studies.metrics import FeatureExtractor, feature_stats, frechet_distance, kid, variety
@@ -194,6 +172,7 @@ def evaluate(study: StudyConfig, cfg: HitlConfig, users, images: dict, meta: dic
         mnist_feats[d] = fx(real[rng.choice(len(real), n, replace=False)])
         phase.advance()
     mnist_stats = {d: feature_stats(f) for d, f in mnist_feats.items()}
+    stats = {k: feature_stats(f) for k, f in feats.items()}  # each run's mean and covariance
 
     # issue 16's rulers: readability by an independent reader, variety against the D-only run
     phase.stage("readability (kNN reader) and variety")
@@ -207,7 +186,6 @@ def evaluate(study: StudyConfig, cfg: HitlConfig, users, images: dict, meta: dic
                 variety_of[(u or NOPREF, d, s)] = variety(feats[run], feats[run_name(D_ONLY, d, s)])
     phase.advance()
     ceiling = {d: ceiling[d] for d in nums}
-    stats = {k: feature_stats(f) for k, f in feats.items()}
     to_nopref = {u: float(np.mean([frechet_distance(*stats[run_name(u, d, s)], *stats[run_name(D_ONLY, d, s)])
                                    for d in nums for s in seeds])) for u in names}
     seed_pairs = [(a, b) for i, a in enumerate(seeds) for b in seeds[i + 1:]]
@@ -217,7 +195,7 @@ def evaluate(study: StudyConfig, cfg: HitlConfig, users, images: dict, meta: dic
                        for d in nums}
 
     def fid_mnist(user, d, s):
-        return frechet_distance(*feature_stats(feats[run_name(user, d, s)]), *mnist_stats[d])
+        return frechet_distance(*stats[run_name(user, d, s)], *mnist_stats[d])
 
     # Table 3: FID against MNIST, mean over seeds
     phase.stage("Table 3: FID and KID against MNIST")
@@ -265,11 +243,17 @@ def evaluate(study: StudyConfig, cfg: HitlConfig, users, images: dict, meta: dic
     w_nopref = np.zeros((len(names), len(nums)))
     g_idx = np.zeros((len(names), len(nums)), int)
     phase.stage("win rates and the survey (every oracle judges)")
-    jobs = ((users, d, {v: np.concatenate([images[run_name(v, d, s)] for s in seeds]) for v in names + [D_ONLY]})
-            for d in nums)  # one numeral's sets in memory at a time
-    for t, (w_n, g, w) in enumerate(map(judge_numeral, jobs)):
+    # (Judging the numerals in two processes measured no faster on the 2-core machine, 154 s
+    # against 151 s of wall time for the default study: this process keeps both cores busy.)
+    for t, d in enumerate(nums):
         phase.advance()
-        w_nopref[:, t], g_idx[:, t], wins[:, :, t] = w_n, g, w
+        sets = {v: np.concatenate([images[run_name(v, d, s)] for s in seeds]) for v in names + [D_ONLY]}
+        for i, u in enumerate(users):
+            w_nopref[i, t] = u.win_rate(sets[u.name], sets[D_ONLY], d)
+            g_idx[i, t] = GRADES.index(survey(u, sets[u.name], sets[D_ONLY], d))
+            for j, v in enumerate(names):
+                if i != j:
+                    wins[i, j, t] = u.win_rate(sets[u.name], sets[v], d)
     # NaN: no decisive comparison for a numeral
     win_nopref = {u: float(np.nanmean(w_nopref[i])) for i, u in enumerate(names)}
     grades = {u: GRADES[int(np.median(g_idx[i]))] for i, u in enumerate(names)}
