@@ -1,17 +1,20 @@
-"""Arm collection at scale: TorchRL's Ray collector feeding Algorithm 2 from arm workers.
+"""Arm collection at scale: arm worker processes feeding Algorithm 2 through TorchRL's collectors.
 
 One pybullet arm writes about a hundred numerals a second on one core (the dynamic arm; about
-1,300 kinematic); a stack of a hundred runs needs 6,400 numerals per iteration.  :class:`RayArmAlgorithm2` is :class:`~hitl.train.Algorithm2`
-with lines 2-3 (collection) done by a :class:`torchrl.collectors.distributed.RayCollector` of
-``num_workers`` arm workers, which Ray places on any machine of the cluster.  Everything else
-(D, H, G, the log, checkpoints) stays in the learner's process.
+1,300 kinematic); a stack of a hundred runs needs 6,400 numerals per iteration.
+:class:`ArmWorkersAlgorithm2` is :class:`~hitl.train.Algorithm2` with lines 2-3 (collection)
+done by ``num_workers`` arm workers: :class:`LocalArmAlgorithm2` runs them on this machine
+through a :class:`torchrl.collectors.MultiSyncCollector`, :class:`RayArmAlgorithm2` on any
+machine of a Ray cluster through a :class:`torchrl.collectors.distributed.RayCollector`.
+Everything else (D, H, G, the log, checkpoints) stays in the learner's process.
 
 How the batch is split: worker ``w`` holds one ``WritingEnv(writer="arm")`` of ``R * N / W``
 numerals, ``N / W`` of every run, so each worker's policy is the whole stacked G (its weights
-are sent by TorchRL's Ray weight sync before every iteration) and the rows come back as
+are sent by the collector's weight sync before every iteration) and the rows come back as
 ``[W, R, N / W]`` -> ``[R, N]``: sample ``n`` of run ``r`` was written by worker ``n // (N / W)``.
 
-Determinism: before every iteration the learner seeds each worker (``set_seed`` of
+Determinism (the Ray workers; the local ones: :class:`LocalArmAlgorithm2`): before every
+iteration the learner seeds each worker (``set_seed`` of
 :class:`SeededCollector` seeds the env's noise ``z``, the arm's jitter and the worker's torch
 generator, which draws the policy's sample ``xi``), and every batch starts with a reset
 (``reset_at_each_iter``), so iteration ``i``'s batch is a function of ``(cfg.seed, i, w)`` and
@@ -255,52 +258,118 @@ def seed_workers(collector, seed: int, i: int) -> None:
              for w, c in enumerate(collector.remote_collectors)])
 
 
-class RayArmAlgorithm2(Algorithm2):
-    """:class:`~hitl.train.Algorithm2` whose collection runs on ``num_workers`` Ray arm workers.
+class ArmWorkersAlgorithm2(Algorithm2):
+    """:class:`~hitl.train.Algorithm2` whose collection (lines 2-3) runs on ``num_workers`` arm
+    worker processes, each writing ``N / W`` numerals of every run (``worker_env_factory``),
+    their batches put back in ``[R, N]`` order (``to_runs``).  Subclasses say where the workers
+    run: :class:`LocalArmAlgorithm2` (TorchRL's ``MultiSyncCollector``, this machine) and
+    :class:`RayArmAlgorithm2` (TorchRL's ``RayCollector``, any machine of a Ray cluster).
 
-    Same arguments as ``Algorithm2`` (``cfg.writer`` must be ``"arm"``) plus ``address``
-    (see :func:`connect`; a process already connected to Ray keeps its connection) and
-    ``num_workers`` (which must divide ``cfg.N``).  The learner keeps an in-process arm for
-    :meth:`sample`.  Call :meth:`close` to stop the workers."""
+    Same arguments as ``Algorithm2`` (``cfg.writer`` must be ``"arm"``) plus ``num_workers``
+    (which must divide ``cfg.N``).  The learner keeps an in-process arm for :meth:`sample`.
+    Call :meth:`close` to stop the workers."""
 
     def __init__(self, specs, sources=None, cfg: HitlConfig | None = None, data=None, log=None, out_dir=None,
-                 progress: bool = False, writer_kwargs: dict | None = None, *, address: str = "local",
-                 num_workers: int = 2, reward_model=None,
-                 preference_model=None):
+                 progress: bool = False, writer_kwargs: dict | None = None, *, num_workers: int = 2,
+                 reward_model=None, preference_model=None):
         cfg = cfg or HitlConfig(writer="arm")
         if cfg.writer != "arm":
-            raise ValueError(f"RayArmAlgorithm2 collects with arm workers; cfg.writer is {cfg.writer!r}")
+            raise ValueError(f"{type(self).__name__} collects with arm workers; cfg.writer is {cfg.writer!r}")
         self.num_workers = int(num_workers)
         self._numerals = [s.numeral for s in specs]
         _worker_layout(self._numerals, cfg.N, self.num_workers)
         super().__init__(specs, sources, cfg, data, log, out_dir, progress, writer_kwargs, reward_model,
                          preference_model)
-        self._owns_ray = connect(address)
         # the workers' policy: the same G (shared parameters) on a worker's batch of R * N / W
         self.worker_policy = make_policy(self.G, self.R, self.cfg.Sigma)
-        self._ray = None
-        self._ray_next = None  # the iteration the live collector collects next
+        self._workers = None  # the live collector of the workers
+        self._workers_next = None  # the iteration it collects next
+
+    def _start_workers(self, iterations: int):
+        """A collector of the workers for ``iterations`` batches, and its iterator."""
+        raise NotImplementedError
+
+    def _seed_workers(self, i: int) -> None:
+        raise NotImplementedError
 
     def _collect(self, i: int):
-        cfg, R, N = self.cfg, self.R, self.cfg.N
-        if self._ray is None or self._ray_next != i:  # first use, or resumed from a checkpoint
+        R, N = self.R, self.cfg.N
+        if self._workers is None or self._workers_next != i:  # first use, or resumed from a checkpoint
             self._stop_workers()
-            self._ray = ray_arm_collector(self.worker_policy, self._numerals, N, cfg, num_workers=self.num_workers,
-                                          iterations=max(cfg.T - i, 1), writer_kwargs=self._writer_kwargs)
-            self._ray_iter = iter(self._ray)
-        self._ray.update_policy_weights_(self.worker_policy)  # G after iteration i - 1's update
-        seed_workers(self._ray, cfg.seed, i)
-        batch = to_runs(next(self._ray_iter), R, N)  # the TensorDict [R, N] of hitl.train's keys
-        self._ray_next = i + 1
+            self._workers, self._workers_iter = self._start_workers(max(self.cfg.T - i, 1))
+        self._workers.update_policy_weights_(self.worker_policy)  # G after iteration i - 1's update
+        self._seed_workers(i)
+        batch = to_runs(next(self._workers_iter), R, N)  # the TensorDict [R, N] of hitl.train's keys
+        self._workers_next = i + 1
         return batch
 
     def _stop_workers(self):
-        if self._ray is not None:
-            self._ray.shutdown()
-            self._ray = None
+        if self._workers is not None:
+            self._workers.shutdown()
+            self._workers = None
 
     def close(self):
         self._stop_workers()
+        super().close()
+
+
+def local_arm_collector(policy, numerals: Sequence[int], N: int, cfg: HitlConfig, *, num_workers: int = 2,
+                        writer_kwargs: dict | None = None):
+    """A :class:`~torchrl.collectors.MultiSyncCollector` of ``num_workers`` arm worker processes
+    on this machine writing ``N`` numerals of each run in ``numerals`` per batch, stacked
+    ``[W, R * N / W, 1]`` as the Ray collector's (``to_runs`` puts them in ``[R, N]`` order).
+    Every batch starts with a reset; the policy's weights reach the workers through the
+    collector's weight sync (``update_policy_weights_``)."""
+    from torchrl.collectors import MultiSyncCollector
+
+    R = len(numerals)
+    env_fn = worker_env_factory(numerals, N, cfg, num_workers, writer_kwargs)
+    return MultiSyncCollector([env_fn] * num_workers, policy, frames_per_batch=R * N, total_frames=-1,
+                              reset_at_each_iter=True, cat_results="stack", collector_class=SeededCollector,
+                              auto_register_policy_transforms=False)
+
+
+class LocalArmAlgorithm2(ArmWorkersAlgorithm2):
+    """Algorithm 2 fed by ``num_workers`` arm worker processes on this machine through TorchRL's
+    ``MultiSyncCollector`` (no Ray needed).
+
+    Determinism: before every iteration the collector's ``set_seed`` seeds the workers from
+    ``(cfg.seed, i)`` (TorchRL gives worker ``w`` the seed its worker ``w - 1`` hands on and
+    seeds the worker's torch generator, which draws the policy's sample ``xi``, with it), and
+    every batch starts with a reset: iteration ``i``'s batch is a function of ``(cfg.seed, i,
+    W)`` and G's weights alone.  Its noise streams are not those of the in-process collector,
+    nor the Ray workers'."""
+
+    def _start_workers(self, iterations: int):
+        c = local_arm_collector(self.worker_policy, self._numerals, self.cfg.N, self.cfg,
+                                num_workers=self.num_workers, writer_kwargs=self._writer_kwargs)
+        return c, iter(c)
+
+    def _seed_workers(self, i: int) -> None:
+        self._workers.set_seed(stream_seed(self.cfg.seed, i, "local-workers") % 2 ** 32)  # numpy takes 32 bits
+
+
+class RayArmAlgorithm2(ArmWorkersAlgorithm2):
+    """Algorithm 2 fed by ``num_workers`` Ray arm workers (see the module's doc), anywhere in the
+    cluster at ``address`` (see :func:`connect`; a process already connected to Ray keeps its
+    connection)."""
+
+    def __init__(self, specs, sources=None, cfg: HitlConfig | None = None, data=None, log=None, out_dir=None,
+                 progress: bool = False, writer_kwargs: dict | None = None, *, address: str = "local",
+                 num_workers: int = 2, reward_model=None, preference_model=None):
+        super().__init__(specs, sources, cfg, data, log, out_dir, progress, writer_kwargs, num_workers=num_workers,
+                         reward_model=reward_model, preference_model=preference_model)
+        self._owns_ray = connect(address)
+
+    def _start_workers(self, iterations: int):
+        c = ray_arm_collector(self.worker_policy, self._numerals, self.cfg.N, self.cfg, num_workers=self.num_workers,
+                              iterations=iterations, writer_kwargs=self._writer_kwargs)
+        return c, iter(c)
+
+    def _seed_workers(self, i: int) -> None:
+        seed_workers(self._workers, self.cfg.seed, i)
+
+    def close(self):
         super().close()
         if self._owns_ray:
             disconnect()

@@ -160,5 +160,5 @@ def test_arm_workers_feed_the_study_through_torchrl_ray_collector(cluster, tmp_p
     assert f["answers"] == {"Ada/1/s0": cfg.queries_per_run, "Ada/1/s1": cfg.queries_per_run}
     assert np.isfinite(f["table3"]["Ada/1"]) and np.isfinite(f["table3"]["nopref/1"])
     assert (tmp_path / "arm" / "report.md").exists()
-    with pytest.raises(Exception, match="arm_workers needs --writer arm and --ray"):
+    with pytest.raises(Exception, match="arm_workers needs --writer arm"):
         StudyConfig(arm_workers=2)

@@ -41,8 +41,9 @@ class StudyConfig:
     permutations: int = 10000
     human: str = ""  # comma-separated users answered by a person at the terminal (in-process)
     ray: str = ""  # "local" or a Ray address: fan the training groups out as Ray tasks
-    arm_workers: int = 0  # with --writer arm and --ray: arm workers feeding each group through
-    #                       TorchRL's RayCollector (the learner stays in this process)
+    arm_workers: int = 0  # with --writer arm: arm worker processes feeding each group's learner,
+    #                       through TorchRL's MultiSyncCollector on this machine or, with --ray,
+    #                       its RayCollector anywhere in the cluster (0: the group writes itself)
     seed: int = 0  # seed of evaluation sampling and the permutation test
     reward: str = "learned"  # r^HP from H ("learned") or, an upper-bound ablation, the oracle
     #                          users' true utilities ("oracle"; H still learns from the answers)
@@ -63,8 +64,8 @@ class StudyConfig:
             raise ConfigError(f"writer must be one of {', '.join(WRITERS)}; got {self.writer!r}")
         if self.arm_workers < 0:
             raise ConfigError(f"arm_workers must be >= 0; got {self.arm_workers}")
-        if self.arm_workers and (self.writer != "arm" or not self.ray):
-            raise ConfigError("arm_workers needs --writer arm and --ray (local or a cluster address)")
+        if self.arm_workers and self.writer != "arm":
+            raise ConfigError("arm_workers needs --writer arm (the workers are pybullet arms)")
         if self.reward not in REWARDS:
             raise ConfigError(f"reward must be one of {', '.join(REWARDS)}; got {self.reward!r}")
         if self.h_model not in H_MODELS:

@@ -48,8 +48,8 @@ class GroupJob:
     logger: str = "csv"  # the training curves' TorchRL logger (hitl.curves): csv, tensorboard or none
     log_every: int = 10  # iterations between the curves' D and G points
     human: tuple[str, ...] = ()  # users answered by a person at this terminal
-    arm_workers: int = 0  # Ray arm workers feeding the learner (0: in-process collection)
-    ray: str = ""  # the Ray address, with arm_workers
+    arm_workers: int = 0  # arm worker processes feeding the learner (0: in-process collection)
+    ray: str = ""  # the Ray address (with arm_workers: Ray workers; without: MultiSyncCollector workers)
     reward: str = "learned"
     h_model: str = "cnn"
     log_settings: str = "{}"  # the study's settings as JSON: bound to every answer in the log (hitl.log)

@@ -107,12 +107,18 @@ def train_group(job: GroupJob) -> str:
         bar = False  # the study's process shows the progress, from the group's record (hitl.progress)
         reward_model = true_utility_reward(specs, panel) if job.reward == "oracle" else None
         h_factory = preference_model(job.h_model, cfg.ensemble)
-        if job.arm_workers:  # arm workers anywhere in the Ray cluster feed this learner
+        if job.arm_workers and job.ray:  # arm workers anywhere in the Ray cluster feed this learner
             from hitl.distributed import RayArmAlgorithm2
 
             algo = RayArmAlgorithm2(specs, users, cfg, log=log, out_dir=gdir, progress=bar, address=job.ray,
                                     num_workers=job.arm_workers, reward_model=reward_model,
                                     preference_model=h_factory)
+        elif job.arm_workers:  # arm worker processes of this machine feed this learner
+            from hitl.distributed import LocalArmAlgorithm2
+
+            algo = LocalArmAlgorithm2(specs, users, cfg, log=log, out_dir=gdir, progress=bar,
+                                      num_workers=job.arm_workers, reward_model=reward_model,
+                                      preference_model=h_factory)
         else:
             algo = Algorithm2(specs, users, cfg, log=log, out_dir=gdir, progress=bar, reward_model=reward_model,
                               preference_model=h_factory)

@@ -55,6 +55,34 @@ def _best_rate(w, xi, rounds=3):
     return best
 
 
+def _step_share(xi) -> float:
+    """The share of the dynamic arm's CPU time spent inside pybullet's ``stepSimulation`` (the
+    physics of one control tick: the arm's forward dynamics and the brush's contact), timed by
+    wrapping the call: the bound that no change outside pybullet can beat."""
+    import pybullet as pb
+
+    import sim.arm
+
+    w = ArmWriter(mode="dynamic")
+    w.write(xi[:2])
+    step, inside = pb.stepSimulation, [0.0]
+
+    def timed(**kw):
+        t = time.process_time()
+        step(**kw)
+        inside[0] += time.process_time() - t
+
+    sim.arm.pb.stepSimulation = timed
+    try:
+        t = time.process_time()
+        w.write(xi)
+        total = time.process_time() - t
+    finally:
+        sim.arm.pb.stepSimulation = step
+        w.close()
+    return inside[0] / total
+
+
 def test_dynamic_arm_beside_the_kinematic_numerals_per_second(benchmark, speed):
     """writer4 with dynamics and the brush (PD servos at 240 Hz, 100 mm/s, the compliant
     contact) and the kinematic mode, the same 32 numerals, in one run."""
@@ -70,9 +98,13 @@ def test_dynamic_arm_beside_the_kinematic_numerals_per_second(benchmark, speed):
         kinematic.close()
         dynamic.close()
     rate = len(xi) / benchmark.stats.stats.min
-    benchmark.extra_info.update(kinematic_numerals_per_cpu_s=kin_rate, dynamic_ticks_per_numeral=ticks)
+    step_share = _step_share(xi)
+    benchmark.extra_info.update(kinematic_numerals_per_cpu_s=kin_rate, dynamic_ticks_per_numeral=ticks,
+                                pybullet_step_share=step_share, step_bound_numerals_per_cpu_s=rate / step_share)
     print(f"\nwriter4: dynamic {rate:,.0f} numerals/s of CPU ({ticks:.0f} control ticks each, "
-          f"{1e6 / (rate * ticks):.0f} us a tick), kinematic {kin_rate:,.0f}/s: {kin_rate / rate:.1f}x")
+          f"{1e6 / (rate * ticks):.0f} us a tick), kinematic {kin_rate:,.0f}/s: {kin_rate / rate:.1f}x; "
+          f"pybullet's stepSimulation alone takes {step_share:.0%} of the dynamic arm's CPU: with nothing "
+          f"else at all it would write {rate / step_share:,.0f} numerals/s")
     speed.check(benchmark, "one writer4 arm, dynamic", rate, DYNAMIC_TARGET, "numerals")
 
 
