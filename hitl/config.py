@@ -30,6 +30,10 @@ default to a better variant and keep the faithful one selectable (``HitlConfig.p
 * ``selection="active", ensemble=3``: Algorithm 1 line 5 picks the K pairs at random; we pick
   the pairs the three bootstrapped preference networks disagree on most, and reward G with
   their mean (an ensemble is harder for G to exploit than one network).
+* ``pair_pool=1`` (the paper's line 5; an option of ours above 1): a round's pairs come from the
+  N images of its own iteration; with ``pair_pool = k`` they are chosen among the writing of
+  its iteration and the ``k - 1`` before it (``k N`` images, kept as the 8 bits a user is shown),
+  so that a generator that writes nearly one glyph per batch still offers pairs that differ.
 """
 from __future__ import annotations
 
@@ -70,6 +74,7 @@ class HitlConfig:
     diversity_fade: bool = True  # preference runs: beta (1 - alpha), the entropy reward gives way to H's
     selection: str = "active"  # "random" (Algorithm 1, line 5) or "active" (ensemble disagreement)
     ensemble: int = 3  # preference networks per run (>= 2 for active selection); r^HP is their mean
+    pair_pool: int = 1  # pairs chosen among the writing of the last pair_pool iterations (ours; 1: this batch, line 5)
     pessimism: float = 0.0  # r^HP = ensemble mean - pessimism * ensemble std (ours, 0: the mean)
     alpha_max: float = 0.7  # eq. 12's alpha never above this: D keeps 1 - alpha_max of the reward (ours; paper: 1)
     h_std_floor: float = 0.0  # standardized r^HP divided by max(its batch std, this), in H's logit units (ours, 0: z-score)
@@ -121,6 +126,9 @@ class HitlConfig:
             raise ConfigError(f"h_std_floor must be >= 0 and finite; got {self.h_std_floor}")
         if not 0 < self.alpha_max <= 1:
             raise ConfigError(f"alpha_max must lie in (0, 1]; got {self.alpha_max}")
+        if not 1 <= self.pair_pool <= self.S:
+            raise ConfigError(f"pair_pool={self.pair_pool} must lie in [1, S={self.S}]: the iterations since the "
+                              "last preference round whose writing the pairs are chosen from")
         if self.selection == "active" and self.ensemble < 2:
             raise ConfigError("active selection needs an ensemble of at least 2 preference networks")
 

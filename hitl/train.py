@@ -109,6 +109,9 @@ class Algorithm2:
         self.loss_D = DiscriminatorLoss(self.D, (cfg.real_label_lo, cfg.real_label_hi),
                                         (cfg.fake_label_lo, cfg.fake_label_hi))
         self.history: list[dict] = []
+        # pair_pool > 1: the preference runs' writing of the iterations since the last round,
+        # iteration -> (8-bit images [P, N, 1, 28, 28], trajectories [P, N, N_p, 3])
+        self._pair_pool: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
         self.last_losses: dict[str, torch.Tensor] = {}  # the last iteration's losses per run (see step)
         self.iteration = 0
         # CPU seconds per part of Algorithm 2 (collect, discriminator, preference, reward,
@@ -171,6 +174,8 @@ class Algorithm2:
         self.last_losses = {"D": out["loss_discriminator_per_run"]}
 
         # lines 6-9: human-machine interaction and the preference network (Algorithm 1)
+        if self.preference_round is not None and cfg.pair_pool > 1:
+            self._remember_for_pairs(i, batch)
         if self.preference_round is not None and i > cfg.H and i % cfg.S == 0:
             with clock("preference"):
                 metrics.update(self._preference_round(i, batch))
@@ -216,13 +221,35 @@ class Algorithm2:
         return reward, alpha
 
     def _preference_round(self, i: int, batch: TensorDictBase) -> dict:
-        """Algorithm 1, lines 4-17, for every preference run at once (``hitl.preference_round``)."""
+        """Algorithm 1, lines 4-17, for every preference run at once (``hitl.preference_round``).
+        The pairs come from this iteration's batch (line 5) or, with ``pair_pool`` > 1, from the
+        writing of the last ``pair_pool`` iterations (``_remember_for_pairs``)."""
         cfg, idx = self.cfg, self.pref_idx
         rngs = [numpy_rng(self.specs[r].seed, self.specs[r].run, i, "pairs") for r in idx]
         fit_generator = torch_generator(cfg.seed, i, "H")
         rounds = cfg.rounds
-        return self.preference_round(i, batch[IMAGE][idx], rngs, fit_generator, trajectories=batch["action"][idx],
+        images, trajectories = batch[IMAGE][idx], batch["action"][idx]
+        if cfg.pair_pool > 1:
+            kept = [self._pair_pool.pop(j) for j in sorted(self._pair_pool)]
+            self._pair_pool.clear()
+            images = torch.cat([u8.float() / 255 for u8, _ in kept], dim=1)
+            trajectories = torch.cat([t for _, t in kept], dim=1)
+        return self.preference_round(i, images, rngs, fit_generator, trajectories=trajectories,
                                      round_index=rounds.index(i), rounds=len(rounds))
+
+    def _remember_for_pairs(self, i: int, batch: TensorDictBase) -> None:
+        """Keep iteration i's writing of the preference runs if the next preference round
+        chooses its pairs among it (``pair_pool``: that round's iteration and the
+        ``pair_pool - 1`` before it), as 8 bits, what the user is shown of it anyway."""
+        cfg = self.cfg
+        nxt = i + (-i) % cfg.S  # the next iteration with i mod S = 0 ...
+        while nxt <= cfg.H:  # ... and i > H (Algorithm 2, line 6)
+            nxt += cfg.S
+        if nxt >= cfg.T or nxt - i >= cfg.pair_pool:
+            return
+        x = batch[IMAGE][self.pref_idx]
+        u8 = torch.round(x.clamp(0, 1) * 255).to(torch.uint8)
+        self._pair_pool[i] = (u8, batch["action"][self.pref_idx].clone())
 
     # -- the whole loop ------------------------------------------------------------------
     def train(self, until: int | None = None, on_iteration=None) -> "Algorithm2":
@@ -299,6 +326,8 @@ class Algorithm2:
         }
         if self.pref is not None:
             state["H"] = self.pref.state_dict()
+        if self._pair_pool:  # the writing the next round's pairs are chosen among (pair_pool > 1)
+            state["pair_pool"] = {str(j): {"images": u8, "actions": a} for j, (u8, a) in self._pair_pool.items()}
         buffer = io.BytesIO()  # serialised in memory: a full disk fails the write below with an OSError
         torch.save(state, buffer)
         # owner-only, atomic: a crash or a full disk leaves the previous checkpoint intact and no temp file
@@ -327,6 +356,7 @@ class Algorithm2:
             self.pref.load_state_dict(state["H"])
         self.iteration = int(state["iteration"])
         self.history = json.loads(state["history"])
+        self._pair_pool = {int(j): (v["images"], v["actions"]) for j, v in state.get("pair_pool", {}).items()}
         self._collector = None
 
     def close(self):

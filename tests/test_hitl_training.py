@@ -14,6 +14,7 @@ from hitl.config import HitlConfig
 from hitl.log import ComparisonLog, LogError, ReplaySource
 from hitl.runs import RunSpec
 from hitl.train import Algorithm2, train_run
+from sim.config import ConfigError
 from tests_support import InkRater, checkpointing_config, ink_run_specs
 
 HERE = os.path.dirname(__file__)
@@ -80,6 +81,46 @@ def test_same_seed_same_numbers_and_checkpoints_resume(tmp_path):
     assert _state_equal(a.G.state_dict(), d.G.state_dict()) and _state_equal(a.pref.net.state_dict(), d.pref.net.state_dict())
     with pytest.raises(ValueError, match="different configuration"):
         Algorithm2(specs, {"ink": InkRater()}, HitlConfig(T=21, H=3, S=2, K=4, N=16), out_dir=tmp_path)
+
+
+def test_pair_pool_chooses_among_recent_iterations_and_resumes_mid_window(tmp_path):
+    """pair_pool = 3: each round's pairs come from the writing of its iteration and the two
+    before it (some shown images were written before the round's own iteration), and a run
+    stopped between those iterations resumes to the same numbers (the pool is checkpointed)."""
+    cfg = HitlConfig(T=24, H=3, S=4, K=4, N=16, checkpoint_every=5, pair_pool=3, seed=2)
+    specs = [RunSpec("ink/1", 1, user="ink", seed=2), RunSpec("nopref/1", 1, preference=False, seed=2)]
+    seen, written = [], {}
+
+    def key(image):  # an image as the 8 bits a query shows
+        return np.round(np.clip(np.asarray(image, np.float32), 0, 1) * 255).astype(np.uint8).tobytes()
+
+    class Recording(InkRater):
+        def answer(self, q):
+            seen.append((q.iteration, written[key(q.left)], written[key(q.right)]))
+            return super().answer(q)
+
+    class Watched(Algorithm2):  # which iteration wrote each image of the preference run
+        def _collect(self, i):
+            batch = super()._collect(i)
+            for x in batch[("next", "image")][0]:
+                written.setdefault(key(x), i)
+            return batch
+
+    a = Watched(specs, {"ink": Recording()}, cfg).train()
+    assert len(seen) == cfg.K * len(cfg.rounds)
+    assert all(r - 2 <= j <= r for r, *w in seen for j in w)  # within the round's window ...
+    assert any(j < r for r, *w in seen for j in w)  # ... and not only its own batch
+    c = Algorithm2(specs, {"ink": InkRater()}, cfg, out_dir=tmp_path).train(until=15)  # round 16 needs 14, 15, 16
+    assert sorted(c._pair_pool) == [14]
+    d = Algorithm2(specs, {"ink": InkRater()}, cfg, out_dir=tmp_path)
+    assert d.iteration == 15 and sorted(d._pair_pool) == [14]
+    d.train()
+    assert a.history == d.history
+    assert _state_equal(a.G.state_dict(), d.G.state_dict()) and _state_equal(a.pref.net.state_dict(), d.pref.net.state_dict())
+    one = Algorithm2(specs, {"ink": InkRater()}, HitlConfig(**{**cfg.__dict__, "pair_pool": 1})).train()
+    assert not _state_equal(one.pref.net.state_dict(), a.pref.net.state_dict())  # the pool changed the pairs
+    with pytest.raises(ConfigError, match="pair_pool=5"):
+        HitlConfig(S=4, pair_pool=5)
 
 
 def test_sigkill_mid_session_loses_no_answer_and_resumes(tmp_path):

@@ -243,3 +243,41 @@ def test_progress_goes_to_stderr_as_plain_lines_and_changes_no_number(tmp_path, 
     assert any("users Ada, without preference; numerals 1; seeds 0" in ln for ln in lines)
     assert any(ln.split(" ", 2)[2].startswith("evaluation: done in") for ln in lines)
     assert any(ln.split(" ", 2)[2].startswith("report: done in") for ln in lines)
+
+
+def test_h_agreement_on_every_gap_on_the_pairs_the_user_decides_and_on_human_digits():
+    """held_out_accuracy scores H on consecutive held-out pairs: every pair whose utilities
+    differ, and (as studies.preference_bench) only those whose gap exceeds the Both threshold."""
+    from types import SimpleNamespace
+
+    from studies.ten_users.train import held_out_accuracy, human_writing_accuracy
+
+    seen = []
+
+    class Pref:
+        def accuracy(self, p, left, right, target):
+            seen.append((p, np.round(left.mean((1, 2, 3), dtype=np.float64), 3).tolist(),
+                         np.round(right.mean((1, 2, 3), dtype=np.float64), 3).tolist(),
+                         target.tolist()))
+            return float(len(left))
+
+    class Ink:  # utility: mean intensity
+        both_threshold = 0.1
+
+        def utility(self, x, numeral):
+            return x.reshape(len(x), -1).mean(1)
+
+    levels = [0.2, 0.2, 0.4, 0.45, 0.1, 0.4, 0.9, 0.4]  # gaps 0, -0.05, -0.3, 0.5
+    held = [torch.stack([torch.full((1, 28, 28), v) for v in levels])]
+    algo = SimpleNamespace(pref_idx=[0], pref=Pref())
+    specs = [RunSpec("ink/3", 3, user="ink")]
+    any_gap, decided = held_out_accuracy(algo, specs, {"ink": Ink()}, held)
+    assert any_gap == {"ink/3": 3.0} and decided == {"ink/3": 2.0}
+    assert seen[0] == (0, [0.4, 0.1, 0.9], [0.45, 0.4, 0.4], [False, False, True])
+    assert seen[1] == (0, [0.1, 0.9], [0.4, 0.4], [False, True])
+    assert held_out_accuracy(algo, specs, {}, held) == ({}, {})  # a person, not an oracle: not scored
+    # the same pairs among the run's human digits (algo.real), the first n of them, decided pairs only
+    seen.clear()
+    algo.real = [held[0]]
+    assert human_writing_accuracy(algo, specs, {"ink": Ink()}, 6) == {"ink/3": 1.0}
+    assert seen[-1] == (0, [0.1], [0.4], [False])  # 0.2-0.2: no gap; 0.4-0.45: within Both

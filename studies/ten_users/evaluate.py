@@ -21,7 +21,7 @@ D_ONLY = ""  # the discriminator-only framework's user: run_name(D_ONLY, d, s) i
 
 def load_results(dirs: list[Path]) -> tuple[dict[str, np.ndarray], dict]:
     """Each run's final writing ``{run: [n, 1, 28, 28]}`` and the groups' metadata."""
-    images, meta = {}, {"h_accuracy": {}, "curves": [], "answers": {}, "seconds": [], "cpu_seconds": [],
+    images, meta = {}, {"h_accuracy": {}, "h_accuracy_decided": {}, "h_accuracy_human": {}, "curves": [], "answers": {}, "seconds": [], "cpu_seconds": [],
                         "peak_rss_bytes": []}
     for d in dirs:
         info = json.load(open(d / RESULT))
@@ -29,6 +29,8 @@ def load_results(dirs: list[Path]) -> tuple[dict[str, np.ndarray], dict]:
         for r, name in enumerate(info["runs"]):
             images[name] = arr[r][:, None]
         meta["h_accuracy"].update(info["h_accuracy"])
+        for key in ("h_accuracy_decided", "h_accuracy_human"):  # absent before 2026-12-18
+            meta[key].update(info.get(key, {}))
         meta["answers"].update(info["answers"])
         meta["curves"].append(info["curves"])
         meta["seconds"].append(info["seconds"])
@@ -122,6 +124,8 @@ class Evaluation:
     # D-only model's own seed-to-seed FID (how far two D-only runs lie apart)
     to_nopref: dict = field(default_factory=dict)
     nopref_seed_fid: float = float("nan")
+    h_acc_decided: dict = field(default_factory=dict)  # user -> H's agreement on the held-out pairs the user decides
+    h_acc_human: dict = field(default_factory=dict)  # user -> the same on pairs of human digits (MNIST)
 
     def per_user(self, what: dict, reduce=np.mean) -> dict:
         """``reduce`` of a per-run ruler over each user's runs (numerals and seeds); NOPREF too."""
@@ -259,8 +263,8 @@ def evaluate(study: StudyConfig, cfg: HitlConfig, users, images: dict, meta: dic
     grades = {u: GRADES[int(np.median(g_idx[i]))] for i, u in enumerate(names)}
     win_matrix = np.nanmean(wins, 2)  # NaN: no decisive comparison for that numeral
     runs_of = {u: [run_name(u, d, s) for d in nums for s in seeds] for u in names}
-    h_acc = {u: float(np.mean([meta["h_accuracy"][r] for r in runs_of[u] if r in meta["h_accuracy"]] or [np.nan]))
-             for u in names}
+    h_acc, h_decided, h_human = ({u: float(np.mean([m[r] for r in runs_of[u] if r in m] or [np.nan])) for u in names}
+                                 for m in (meta["h_accuracy"], meta["h_accuracy_decided"], meta["h_accuracy_human"]))
 
     # query efficiency on the discriminator-only model's writing
     eff = {}
@@ -273,4 +277,4 @@ def evaluate(study: StudyConfig, cfg: HitlConfig, users, images: dict, meta: dic
     per_numeral = [[d, *ratio(m, labels)] for d, m in zip(nums, mats)]  # one seed: intra and ratio NaN
     return Evaluation(names, nums, seeds, n, t3, t3_headers, t3_rows, kid_rows, nopref_best, inter_user,
                       perm, inter_mean, intra_mean, per_numeral, win_nopref, win_matrix, grades, survey_counts, h_acc, eff,
-                      readability, variety_of, ceiling, nopref_vs_mnist, to_nopref, nopref_seed_fid)
+                      readability, variety_of, ceiling, nopref_vs_mnist, to_nopref, nopref_seed_fid, h_decided, h_human)

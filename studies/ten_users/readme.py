@@ -101,8 +101,19 @@ def h_accuracy_line(f: dict) -> str:
     if not acc:
         return "H's held-out agreement with the true utility: not measured (no oracle users)."
     lo, hi = min(acc, key=acc.get), max(acc, key=acc.get)
-    return (f"H's held-out agreement with the true utility: {acc[lo]:.2f}-{acc[hi]:.2f} ({lo} {acc[lo]:.2f}, "
-            f"{hi} {acc[hi]:.2f}).")
+    line = (f"H's held-out agreement with the true utility: {acc[lo]:.2f}-{acc[hi]:.2f} ({lo} {acc[lo]:.2f}, "
+            f"{hi} {acc[hi]:.2f})")
+    dec = {u: v for u, v in f.get("h_accuracy_decided", {}).items() if v == v}
+    if dec:
+        lo, hi = min(dec, key=dec.get), max(dec, key=dec.get)
+        line += (f"; on the pairs the user decides (utility gap above its Both threshold) "
+                 f"{dec[lo]:.2f}-{dec[hi]:.2f} ({lo} {dec[lo]:.2f}, {hi} {dec[hi]:.2f})")
+    hum = {u: v for u, v in f.get("h_accuracy_human", {}).items() if v == v}
+    if hum:
+        lo, hi = min(hum, key=hum.get), max(hum, key=hum.get)
+        line += (f"; on human digits of the numeral (MNIST, decided pairs; no generator was optimised "
+                 f"against H there) {hum[lo]:.2f}-{hum[hi]:.2f} ({lo} {hum[lo]:.2f}, {hi} {hum[hi]:.2f})")
+    return line + "."
 
 
 def rulers_line(f: dict) -> str:

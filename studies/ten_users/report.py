@@ -23,7 +23,8 @@ def findings_of(ev: Evaluation, meta: dict) -> dict:
         "nopref_smallest_fid_numerals": ev.nopref_best, "numerals": len(ev.nums),
         "inter_user_fid": ev.inter_mean, "intra_user_fid": ev.intra_mean, "divergence_ratio": ev.divergence_ratio,
         "permutation": ev.perm, "win_rate_vs_nopref": ev.win_nopref, "win_matrix": ev.win_matrix.tolist(),
-        "survey": ev.grades, "h_accuracy": ev.h_acc, "table3": {f"{u}/{d}": v for (u, d), v in ev.t3.items()},
+        "survey": ev.grades, "h_accuracy": ev.h_acc,
+        "h_accuracy_decided": ev.h_acc_decided, "h_accuracy_human": ev.h_acc_human, "table3": {f"{u}/{d}": v for (u, d), v in ev.t3.items()},
         "query_efficiency": ev.efficiency, "answers": meta["answers"],
         **rulers_of(ev),
     }
@@ -195,8 +196,10 @@ def report_document(study: StudyConfig, cfg: HitlConfig, ev: Evaluation, meta: d
     doc.heading("Table 2: satisfaction survey")
     doc.table(["participants", *GRADES], [[len(names), *ev.survey_counts.values()]])
     doc.para("Each oracle grades each numeral by the rule of `oracles.survey` and reports the median grade.")
-    doc.table(["user", "grade", "own win rate vs without preference", "H held-out accuracy"],
-              [[u, grades[u], win_nopref[u], h_acc[u]] for u in names])
+    doc.table(["user", "grade", "own win rate vs without preference", "H held-out accuracy",
+               "H on the pairs the user decides", "H on human digits (decided pairs)"],
+              [[u, grades[u], win_nopref[u], h_acc[u], ev.h_acc_decided.get(u, float("nan")),
+                ev.h_acc_human.get(u, float("nan"))] for u in names])
     if ev.readability:
         read, read_min = ev.per_user(ev.readability), ev.per_user(ev.readability, np.min)
         var, var_min = ev.per_user(ev.variety), ev.per_user(ev.variety, np.min)
@@ -245,7 +248,9 @@ def report_document(study: StudyConfig, cfg: HitlConfig, ev: Evaluation, meta: d
         if u in by_name:
             doc.para(f"Taste: {_taste(by_name[u])}.")
         doc.para(f"Survey grade {grades[u]}; own-model win rate against the without-preference model "
-                 f"{win_nopref[u]:.2f}; H's held-out agreement with the user's utility {h_acc[u]:.2f}; answers "
+                 f"{win_nopref[u]:.2f}; H's held-out agreement with the user's utility {h_acc[u]:.2f} "
+                 f"({ev.h_acc_decided.get(u, float('nan')):.2f} on the pairs the user decides, "
+                 f"{ev.h_acc_human.get(u, float('nan')):.2f} on human digits); answers "
                  f"{sum(v for r, v in meta['answers'].items() if r.split('/')[0] == u)}.")
         doc.table(["numeral", f"FID against MNIST: {u}", "without preference"],
                   [[d, ev.t3[(u, d)], ev.t3[(NOPREF, d)]] for d in nums])

@@ -61,22 +61,46 @@ def preference_model(h_model: str, ensemble: int) -> PreferenceModelFactory | No
     return make
 
 
-def held_out_accuracy(algo, specs: list[RunSpec], panel: dict, held) -> dict[str, float]:
-    """H's agreement with its oracle's true utility on pairs of held-out writing the utility
-    decides (consecutive samples paired), per preference run whose user is an oracle."""
-    acc = {}
+def pair_agreement(algo, p: int, user, x: np.ndarray, numeral: int) -> tuple[float | None, float | None]:
+    """Preference run ``p``'s H against its oracle's true utility on consecutive pairs of
+    ``x [n, 1, 28, 28]``: on every pair whose utilities differ, and on the pairs the oracle
+    decides (``|u_left - u_right| > both_threshold``: it would answer Left or Right, the pairs
+    ``studies.preference_bench`` scores agreement on); ``None`` where there is no such pair."""
+    u = user.utility(x, numeral)
+    a, b = np.arange(0, len(x) - 1, 2), np.arange(1, len(x), 2)
+    out = []
+    for keep in (u[a] != u[b], np.abs(u[a] - u[b]) > user.both_threshold):
+        out.append(algo.pref.accuracy(p, x[a][keep], x[b][keep], (u[a] > u[b])[keep]) if keep.any() else None)
+    return out[0], out[1]
+
+
+def held_out_accuracy(algo, specs: list[RunSpec], panel: dict, held) -> tuple[dict[str, float], dict[str, float]]:
+    """H's agreement with its oracle's true utility on held-out writing of its own generator
+    (``pair_agreement``: every pair whose utilities differ, and the pairs the oracle decides),
+    per preference run whose user is an oracle."""
+    any_gap, decided = {}, {}
     for p, r in enumerate(algo.pref_idx):
-        spec = specs[r]
-        user = panel.get(spec.user)
-        if user is None:
-            continue
-        x = held[r].numpy()
-        u = user.utility(x, spec.numeral)
-        a, b = np.arange(0, len(x), 2), np.arange(1, len(x), 2)
-        decisive = u[a] != u[b]
-        if decisive.any():
-            acc[spec.run] = algo.pref.accuracy(p, x[a][decisive], x[b][decisive], (u[a] > u[b])[decisive])
-    return acc
+        user = panel.get(specs[r].user)
+        if user is not None:
+            for out, v in zip((any_gap, decided), pair_agreement(algo, p, user, held[r].numpy(), specs[r].numeral)):
+                if v is not None:
+                    out[specs[r].run] = v
+    return any_gap, decided
+
+
+def human_writing_accuracy(algo, specs: list[RunSpec], panel: dict, n: int) -> dict[str, float]:
+    """H's agreement with its oracle's true utility on the pairs the oracle decides among ``n``
+    human digits of the run's numeral (the data set D learns from; H never trains on them, and
+    no generator was optimised against H on them): what H learned of its user, apart from
+    where its own generator's optimisation took the writing."""
+    decided = {}
+    for p, r in enumerate(algo.pref_idx):
+        user = panel.get(specs[r].user)
+        if user is not None:
+            _, v = pair_agreement(algo, p, user, algo.real[r][:n].numpy(), specs[r].numeral)
+            if v is not None:
+                decided[specs[r].run] = v
+    return decided
 
 
 def train_group(job: GroupJob) -> str:
@@ -140,7 +164,8 @@ def train_group(job: GroupJob) -> str:
             record.stage("sampling")
         images, _ = algo.sample(job.samples, seed=job.seed)
         held, _ = algo.sample(HELD_OUT, seed=job.seed, stream="held out")
-        h_acc = held_out_accuracy(algo, specs, panel, held) if algo.pref is not None else {}
+        h_acc, h_decided = held_out_accuracy(algo, specs, panel, held) if algo.pref is not None else ({}, {})
+        h_human = human_writing_accuracy(algo, specs, panel, HELD_OUT) if algo.pref is not None else {}
         buffer = io.BytesIO()
         np.savez_compressed(buffer, images=np.round(images.numpy()[:, :, 0] * 255).astype(np.uint8))
         write_atomic(gdir / "result.npz", buffer.getvalue())
@@ -148,7 +173,8 @@ def train_group(job: GroupJob) -> str:
             "d_real": [h["d_real"] for h in algo.history], "d_fake": [h["d_fake"] for h in algo.history],
             "h_accuracy": [(h["iteration"], h["h_accuracy"]) for h in algo.history if "h_accuracy" in h],
         }
-        result = {"runs": job.runs, "h_accuracy": h_acc, "curves": curves,
+        result = {"runs": job.runs, "h_accuracy": h_acc, "h_accuracy_decided": h_decided,
+                  "h_accuracy_human": h_human, "curves": curves,
                   "answers": {s.run: log.count(s.run) for s in specs if s.preference}, "seconds": time.time() - t0,
                   "cpu_seconds": time.process_time() - c0, "cpu_seconds_by_part": cpu_by_part(algo),
                   "peak_rss_bytes": peak_rss_bytes()}
