@@ -61,31 +61,23 @@ def preference_model(h_model: str, ensemble: int) -> PreferenceModelFactory | No
     return make
 
 
-def pair_agreement(algo, p: int, user, x: np.ndarray, numeral: int) -> tuple[float | None, float | None]:
-    """Preference run ``p``'s H against its oracle's true utility on consecutive pairs of
-    ``x [n, 1, 28, 28]``: on every pair whose utilities differ, and on the pairs the oracle
-    decides (``|u_left - u_right| > both_threshold``: it would answer Left or Right, the pairs
-    ``studies.preference_bench`` scores agreement on); ``None`` where there is no such pair."""
-    u = user.utility(x, numeral)
-    a, b = np.arange(0, len(x) - 1, 2), np.arange(1, len(x), 2)
-    out = []
-    for keep in (u[a] != u[b], np.abs(u[a] - u[b]) > user.both_threshold):
-        out.append(algo.pref.accuracy(p, x[a][keep], x[b][keep], (u[a] > u[b])[keep]) if keep.any() else None)
-    return out[0], out[1]
-
-
 def held_out_accuracy(algo, specs: list[RunSpec], panel: dict, held) -> tuple[dict[str, float], dict[str, float]]:
-    """H's agreement with its oracle's true utility on held-out writing of its own generator
-    (``pair_agreement``: every pair whose utilities differ, and the pairs the oracle decides),
-    per preference run whose user is an oracle."""
-    any_gap, decided = {}, {}
+    """H's agreement with its oracle's true utility on pairs of held-out writing of its own
+    generator (consecutive samples paired), per preference run whose user is an oracle: on every
+    pair whose utilities differ, and (``decided_agreement``) on the pairs the oracle decides."""
+    any_gap = {}
     for p, r in enumerate(algo.pref_idx):
-        user = panel.get(specs[r].user)
-        if user is not None:
-            for out, v in zip((any_gap, decided), pair_agreement(algo, p, user, held[r].numpy(), specs[r].numeral)):
-                if v is not None:
-                    out[specs[r].run] = v
-    return any_gap, decided
+        spec = specs[r]
+        user = panel.get(spec.user)
+        if user is None:
+            continue
+        x = held[r].numpy()
+        u = user.utility(x, spec.numeral)
+        a, b = np.arange(0, len(x), 2), np.arange(1, len(x), 2)
+        decisive = u[a] != u[b]
+        if decisive.any():
+            any_gap[spec.run] = algo.pref.accuracy(p, x[a][decisive], x[b][decisive], (u[a] > u[b])[decisive])
+    return any_gap, decided_agreement(algo, specs, panel, [held[r] for r in algo.pref_idx])
 
 
 def human_writing_accuracy(algo, specs: list[RunSpec], panel: dict, n: int) -> dict[str, float]:
@@ -93,14 +85,33 @@ def human_writing_accuracy(algo, specs: list[RunSpec], panel: dict, n: int) -> d
     human digits of the run's numeral (the data set D learns from; H never trains on them, and
     no generator was optimised against H on them): what H learned of its user, apart from
     where its own generator's optimisation took the writing."""
-    decided = {}
+    return decided_agreement(algo, specs, panel, [algo.real[r][:n] for r in algo.pref_idx])
+
+
+def decided_agreement(algo, specs: list[RunSpec], panel: dict, images: list) -> dict[str, float]:
+    """Per preference run ``p`` whose user is an oracle, H's agreement with the oracle's true
+    utility on the consecutive pairs of ``images[p] [n_p, 1, 28, 28]`` that the oracle decides
+    (``|u_left - u_right| > both_threshold``: it would answer Left or Right; the pairs
+    ``studies.preference_bench`` scores agreement on), H preferring the left image where its
+    score is higher (as ``accuracy`` reads it).  Every run's images are scored in one call of the
+    stacked H (the first ``min n_p`` of each)."""
+    import torch
+
+    n = min(len(x) for x in images) if images else 0
+    if n < 2:
+        return {}
+    scores = algo.pref.scores(torch.stack([torch.as_tensor(np.asarray(x[:n], np.float32)) for x in images])).numpy()
+    a, b = np.arange(0, n - 1, 2), np.arange(1, n, 2)
+    out = {}
     for p, r in enumerate(algo.pref_idx):
         user = panel.get(specs[r].user)
-        if user is not None:
-            _, v = pair_agreement(algo, p, user, algo.real[r][:n].numpy(), specs[r].numeral)
-            if v is not None:
-                decided[specs[r].run] = v
-    return decided
+        if user is None:
+            continue
+        u = user.utility(np.asarray(images[p][:n], np.float32), specs[r].numeral)
+        keep = np.abs(u[a] - u[b]) > user.both_threshold
+        if keep.any():
+            out[specs[r].run] = float(((scores[p, a] > scores[p, b]) == (u[a] > u[b]))[keep].mean())
+    return out
 
 
 def train_group(job: GroupJob) -> str:
