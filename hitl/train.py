@@ -231,7 +231,6 @@ class Algorithm2:
         images, trajectories = batch[IMAGE][idx], batch["action"][idx]
         if cfg.pair_pool > 1:
             kept = [self._pair_pool.pop(j) for j in sorted(self._pair_pool)]
-            self._pair_pool.clear()
             images = torch.cat([u8.float() / 255 for u8, _ in kept], dim=1)
             trajectories = torch.cat([t for _, t in kept], dim=1)
         return self.preference_round(i, images, rngs, fit_generator, trajectories=trajectories,

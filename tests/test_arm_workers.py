@@ -3,8 +3,6 @@ processes feeding Algorithm 2 (``hitl.distributed.LocalArmAlgorithm2``; no Ray).
 guarantees, as the Ray workers do (``test_distributed.py``): the workers write exactly what an
 arm in this process writes for the same actions, they run the learner's current G every
 iteration, and the same seed (and number of workers) gives the same numbers."""
-import copy
-
 import numpy as np
 import pytest
 import torch
@@ -13,7 +11,7 @@ from hitl.config import HitlConfig
 from hitl.distributed import LocalArmAlgorithm2
 from hitl.runs import RunSpec
 from sim.arm import ArmWriter
-from tests_support import InkRater
+from tests_support import InkRater, train_recording_batches
 
 CFG = HitlConfig(T=4, H=1, S=2, K=2, N=8, d_batch=4, h_steps=2, writer="arm", seed=3)
 SPECS = [RunSpec("ink/1", 1, user="ink", seed=0), RunSpec("nopref/7", 7, preference=False, seed=0)]
@@ -23,22 +21,7 @@ pytestmark = pytest.mark.filterwarnings("ignore:SharedMemWeightSyncScheme:Future
 
 def _train(cfg=CFG, num_workers=2):
     """Train cfg.T iterations with the local arm workers; record each batch and the G that wrote it."""
-    algo = LocalArmAlgorithm2(SPECS, {"ink": InkRater()}, cfg, num_workers=num_workers)
-    record = []
-    collect = algo._collect
-
-    def watched(i):
-        g = copy.deepcopy(algo.G)  # the learner's G when iteration i is collected
-        batch = collect(i)
-        record.append((g, batch.clone()))
-        return batch
-
-    algo._collect = watched
-    try:
-        algo.train()
-    finally:
-        algo.close()
-    return algo, record
+    return train_recording_batches(LocalArmAlgorithm2(SPECS, {"ink": InkRater()}, cfg, num_workers=num_workers))
 
 
 @pytest.fixture(scope="module")

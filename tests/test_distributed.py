@@ -2,8 +2,6 @@
 cluster) feeding Algorithm 2.  What it guarantees: the workers write exactly what an arm in this
 process writes for the same actions, they run the learner's current G every iteration, and the
 same seed (and number of workers) gives the same numbers."""
-import copy
-
 import numpy as np
 import pytest
 import torch
@@ -12,7 +10,7 @@ from hitl.config import HitlConfig
 from hitl.distributed import RayArmAlgorithm2
 from hitl.runs import RunSpec
 from sim.arm import ArmWriter
-from tests_support import InkRater
+from tests_support import InkRater, train_recording_batches
 
 CFG = HitlConfig(T=4, H=1, S=2, K=2, N=8, d_batch=4, h_steps=2, writer="arm", seed=3)
 SPECS = [RunSpec("ink/1", 1, user="ink", seed=0), RunSpec("nopref/7", 7, preference=False, seed=0)]
@@ -29,22 +27,7 @@ def cluster():
 
 def _train():
     """Train CFG.T iterations with 2 arm workers; record each batch and the G that wrote it."""
-    algo = RayArmAlgorithm2(SPECS, {"ink": InkRater()}, CFG, num_workers=2)
-    record = []
-    collect = algo._collect
-
-    def watched(i):
-        g = copy.deepcopy(algo.G)  # the learner's G when iteration i is collected
-        batch = collect(i)
-        record.append((g, batch.clone()))
-        return batch
-
-    algo._collect = watched
-    try:
-        algo.train()
-    finally:
-        algo.close()
-    return algo, record
+    return train_recording_batches(RayArmAlgorithm2(SPECS, {"ink": InkRater()}, CFG, num_workers=2))
 
 
 @pytest.fixture(scope="module")

@@ -51,3 +51,25 @@ def assert_writes_deterministic_and_batch_free(writer, xi, k: int):
     np.testing.assert_array_equal(alone.tip_paths[0], a.tip_paths[k])
     np.testing.assert_array_equal(alone.images[0], a.images[k])
     return a
+
+
+def train_recording_batches(algo):
+    """Train ``algo`` (an Algorithm2 fed by arm workers) to its T, recording each iteration's
+    batch and a copy of the G that wrote it; closes it.  Returns ``(algo, [(G, batch), ...])``."""
+    import copy
+
+    record = []
+    collect = algo._collect
+
+    def watched(i):
+        g = copy.deepcopy(algo.G)  # the learner's G when iteration i is collected
+        batch = collect(i)
+        record.append((g, batch.clone()))
+        return batch
+
+    algo._collect = watched
+    try:
+        algo.train()
+    finally:
+        algo.close()
+    return algo, record
