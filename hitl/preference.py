@@ -53,6 +53,9 @@ class PreferenceModel(Protocol):
     def accuracy(self, p: int, left, right, prefer_left) -> float:
         """Agreement of run p's H with decisive judgements on held-out pairs."""
 
+    def accuracies(self, tests) -> list:
+        """``accuracy`` of every run in one call: ``tests[p] = (left, right, prefer_left)`` or None."""
+
     def state_dict(self) -> dict: ...
 
     def load_state_dict(self, state: dict) -> None: ...
@@ -99,6 +102,33 @@ class AnsweredPairs:
         imgs[p] = torch.cat([l, r])
         s = self.scores(imgs)[p].numpy()
         return float(((s[:len(l)] > s[len(l):]) == np.asarray(prefer_left, bool)).mean())
+
+    def accuracies(self, tests) -> list[float | None]:
+        """``accuracy`` of every run at once: ``tests[p]`` is run p's ``(left, right,
+        prefer_left)`` (or None: no pairs).  One call of the stacked model scores every run's
+        pairs in its own slot (padded with blank images to the longest), where a call of
+        ``accuracy`` per run scores all P slots for one of them."""
+        tests = list(tests)
+        if len(tests) != self.P:
+            raise ValueError(f"accuracies needs one entry per run ({self.P}); got {len(tests)}")
+        n = max((len(t[0]) for t in tests if t is not None), default=0)
+        if n == 0:
+            return [None] * self.P
+        imgs = torch.zeros(self.P, 2 * n, 1, 28, 28)
+        for p, t in enumerate(tests):
+            if t is not None and len(t[0]):
+                k = len(t[0])
+                imgs[p, :k] = torch.as_tensor(np.asarray(t[0], np.float32))
+                imgs[p, k:2 * k] = torch.as_tensor(np.asarray(t[1], np.float32))
+        s = self.scores(imgs).numpy()
+        out: list[float | None] = []
+        for p, t in enumerate(tests):
+            if t is None or not len(t[0]):  # as ``accuracy``: no pairs, no agreement (nan)
+                out.append(None if t is None else float("nan"))
+                continue
+            k = len(t[0])
+            out.append(float(((s[p, :k] > s[p, k:2 * k]) == np.asarray(t[2], bool)).mean()))
+        return out
 
     def _pairs_state(self) -> dict:
         pairs = {}

@@ -107,7 +107,8 @@ def test_the_report_is_one_document_in_markdown_and_self_contained_html(tmp_path
 
     users = [u for u in load_panel() if u.name in USERS]
     cost = {"cpu_seconds": {"training_by_part": {"discriminator": 10.0, "preference": 5.0, "preference: fit": 4.0,
-                                                 "preference: gather": 1.0}, "evaluation": 2.0},
+                                                 "preference: gather": 1.0},
+                             "groups_besides_training": 3.0, "evaluation": 2.0},
             "wall_seconds": {"training": 20.0, "evaluation": 3.0},
             "memory": {"training_worker_peak_bytes": 2_000_000_000, "training_at_once_bound_bytes": 4_000_000_000,
                        "study_process_peak_bytes": 1_000_000_000}}
@@ -121,7 +122,8 @@ def test_the_report_is_one_document_in_markdown_and_self_contained_html(tmp_path
     assert len(shown) == len(figure_names(ev, meta))
     assert {base64.b64decode(s) for s in shown} == {(tmp_path / n).read_bytes() for n in figure_names(ev, meta)}
     assert not re.search(r'(src|href)="(?!data:|#)', page)  # nothing fetched: inline figures, in-page links only
-    assert "15 CPU-seconds" not in md and "17 CPU-seconds of user time: training 15" in md  # sub-parts not twice
+    assert "15 CPU-seconds" not in md and "20 CPU-seconds of user time: training 15" in md  # sub-parts not twice
+    assert "the groups' final samples, H's agreement and setup 3, evaluation 2" in md
     assert "H's training 4" in md and "2.00 GB" in md and "disk" in findings["cost"]
     assert "print-like, upright glyphs" in page  # Ada's taste, in her section
     assert md.count("### ") == len(USERS) + 1

@@ -117,3 +117,33 @@ def test_h_computes_a_pair_drawn_twice_once_with_the_same_gradient():
     PreferenceLoss(ref)(TensorDict(left=left, right=right, mu=mu))["loss_preference"].backward()
     for n, p in ref.named_parameters():
         torch.testing.assert_close(grads[n], p.grad, rtol=1e-4, atol=1e-7, msg=n)
+
+
+@pytest.mark.parametrize("kind", ["cnn", "descriptors"])
+def test_accuracies_of_every_run_in_one_call_equal_each_runs_accuracy(kind):
+    """AnsweredPairs.accuracies scores every run's held-out pairs in one call of the stacked H
+    (each in its own slot, padded to the longest) and gives exactly what accuracy gives run by
+    run: runs with other numbers of pairs, a run without pairs (nan) and one not scored (None)."""
+    from hitl.preference import DescriptorPreferenceLearner
+
+    seeds = [1, 2, 3, 4]
+    if kind == "cnn":
+        model = PreferenceLearner(seeds, ensemble=3)
+    else:
+        model = DescriptorPreferenceLearner(seeds, [3, 3, 5, 5], lambda x, n: x.reshape(len(x), -1)[:, ::97], 2)
+    gen = np.random.default_rng(0)
+    for p in range(4):
+        for _ in range(12):
+            model.add(p, gen.random((1, 28, 28)), gen.random((1, 28, 28)), float(gen.integers(0, 2)))
+    model.fit(5, 8, torch.Generator().manual_seed(0))
+    tests = []
+    for n in (7, 30, 0):
+        tests.append((gen.random((n, 1, 28, 28), np.float32), gen.random((n, 1, 28, 28), np.float32),
+                      gen.random(n) < 0.5))
+    tests.append(None)
+    got = model.accuracies(tests)
+    want = [model.accuracy(p, *t) for p, t in enumerate(tests[:2])]
+    assert got[:2] == want and 0 < got[0] < 1 and 0 < got[1] < 1
+    assert np.isnan(got[2]) and got[3] is None
+    with pytest.raises(ValueError, match="one entry per run"):
+        model.accuracies(tests[:2])

@@ -215,8 +215,10 @@ def test_the_readme_tables_are_generated_from_the_findings(reduced, capsys):
     wins = f["win_rate_vs_nopref"]
     assert f"(mean {np.mean(list(wins.values())):.2f})" in text
     total = sum(v for k, v in f["cpu_seconds"]["training_by_part"].items() if not k.startswith("preference: "))
-    total += f["cpu_seconds"]["evaluation"] + f["cpu_seconds"]["report"]
-    assert f"Cost: {total:,.0f} CPU-seconds" in text
+    besides = f["cpu_seconds"]["groups_besides_training"]  # the groups' final samples, H's agreement, setup
+    assert besides > 0
+    total += besides + f["cpu_seconds"]["evaluation"] + f["cpu_seconds"]["report"]
+    assert f"Cost: {total:,.0f} CPU-seconds" in text and f"H's agreement and setup {besides:,.0f}" in text
     assert "peak memory" in text and "on disk" in text
     read = {u: v for u, v in f["readability"].items() if u != "nopref"}
     assert "Readability (the independent kNN reader" in text and f"{min(read.values()):.2f}-{max(read.values()):.2f}" in text
@@ -265,6 +267,9 @@ def test_h_agreement_on_every_gap_on_the_pairs_the_user_decides_and_on_human_dig
         def accuracy(self, p, left, right, target):
             s = self.scores(torch.as_tensor(np.stack([np.concatenate([left, right])] * 2)))[p].numpy()
             return float(((s[:len(left)] > s[len(left):]) == target).mean())
+
+        def accuracies(self, tests):
+            return [None if t is None else self.accuracy(p, *t) for p, t in enumerate(tests)]
 
     class Ink:  # utility: mean intensity
         both_threshold = 0.1

@@ -23,7 +23,7 @@ from sim.errors import Parser, one_error_path
 from sim.files import Lock, remove_stale_temps, write_atomic
 from sim.progress import Phase, display_mode
 from studies.ten_users.config import StudyConfig, hitl_config
-from studies.ten_users.cost import memory_summary, peak_rss_bytes
+from studies.ten_users.cost import memory_summary, peak_rss_bytes, training_cpu_seconds
 from studies.ten_users.evaluate import evaluate, evaluation_steps, load_results
 from studies.ten_users.plan import LOCK, LOG, plan_jobs, plan_runs
 from studies.ten_users.progress import StudyMonitor
@@ -147,7 +147,13 @@ def run_study(study: StudyConfig, base: HitlConfig | None = None) -> dict:
         for g in meta["cpu_seconds"]:
             for k, v in g.items():
                 parts[k] = parts.get(k, 0.0) + v
-        cost = {"cpu_seconds": {"training_by_part": parts, "evaluation": c2 - c1},
+        # and what each group's process spent besides Algorithm 2's parts: the final samples,
+        # H's agreement measures, building the networks, checkpoints (a resumed group: its last
+        # process only, so at least 0)
+        besides = sum(max(total - training_cpu_seconds(g), 0.0)
+                      for total, g in zip(meta["group_cpu_seconds"], meta["cpu_seconds"]))
+        cost = {"cpu_seconds": {"training_by_part": parts, "groups_besides_training": besides,
+                                "evaluation": c2 - c1},
                 "wall_seconds": {"training": t_train, "evaluation": t2 - t1},
                 "memory": memory_summary(meta["peak_rss_bytes"], concurrent_groups(study, jobs), peak_rss_bytes())}
         with Phase("report", report_steps(ev, meta), mode) as phase:

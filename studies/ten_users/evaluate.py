@@ -22,7 +22,7 @@ D_ONLY = ""  # the discriminator-only framework's user: run_name(D_ONLY, d, s) i
 def load_results(dirs: list[Path]) -> tuple[dict[str, np.ndarray], dict]:
     """Each run's final writing ``{run: [n, 1, 28, 28]}`` and the groups' metadata."""
     images, meta = {}, {"h_accuracy": {}, "h_accuracy_decided": {}, "h_accuracy_human": {}, "curves": [], "answers": {}, "seconds": [], "cpu_seconds": [],
-                        "peak_rss_bytes": []}
+                        "group_cpu_seconds": [], "peak_rss_bytes": []}
     for d in dirs:
         info = json.load(open(d / RESULT))
         arr = np.load(d / "result.npz")["images"].astype(np.float32) / 255
@@ -35,6 +35,7 @@ def load_results(dirs: list[Path]) -> tuple[dict[str, np.ndarray], dict]:
         meta["curves"].append(info["curves"])
         meta["seconds"].append(info["seconds"])
         meta["cpu_seconds"].append(info.get("cpu_seconds_by_part", {}))
+        meta["group_cpu_seconds"].append(info.get("cpu_seconds", 0.0))  # the group process's, all of it
         meta["peak_rss_bytes"].append(info.get("peak_rss_bytes", 0))
     return images, meta
 
@@ -80,8 +81,7 @@ def query_efficiency(study: StudyConfig, cfg: HitlConfig, users, pools: dict, ph
             round_(t, shown, rngs, torch_generator(study.seed, mode, t))
             if phase is not None:
                 phase.advance()
-            for p in range(len(cases)):
-                acc[p, t] = learner.accuracy(p, *test[p])
+            acc[:, t] = learner.accuracies(test)  # every case's held-out pairs in one call of the stacked H
         curves[mode] = acc
     return {"answers": [(t + 1) * cfg.K for t in range(study.efficiency_rounds)],
             "random": curves["random"].mean(0).tolist(), "active": curves["active"].mean(0).tolist(),

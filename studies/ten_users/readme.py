@@ -144,10 +144,12 @@ def cost_line(f: dict) -> str:
         return "Cost: not recorded in these findings."
     parts = cpu.get("training_by_part", {})
     train = training_cpu_seconds(parts)
-    total = train + cpu.get("evaluation", 0.0) + cpu.get("report", 0.0)
+    besides = cpu.get("groups_besides_training")  # recorded since 2026-12-19
+    total = train + (besides or 0.0) + cpu.get("evaluation", 0.0) + cpu.get("report", 0.0)
     named = ", ".join(f"{k} {v:,.0f}" for k, v in named_parts(parts))
-    line = (f"Cost: {total:,.0f} CPU-seconds of user time in all (training {train:,.0f}: {named}; evaluation "
-            f"{cpu.get('evaluation', 0.0):,.0f}; report {cpu.get('report', 0.0):,.0f})")
+    groups = "" if besides is None else f"; the groups' final samples, H's agreement and setup {besides:,.0f}"
+    line = (f"Cost: {total:,.0f} CPU-seconds of user time in all (training {train:,.0f}: {named}{groups}; "
+            f"evaluation {cpu.get('evaluation', 0.0):,.0f}; report {cpu.get('report', 0.0):,.0f})")
     mem = (f.get("cost") or {}).get("memory")
     if mem:
         line += (f", peak memory {human_bytes(mem['training_worker_peak_bytes'])} per training worker (at most "

@@ -138,8 +138,10 @@ def cost_lines(cost: dict) -> list[str]:
     parts = cpu.get("training_by_part", {})
     train = training_cpu_seconds(parts)
     top = ", ".join(f"{k} {v:,.0f}" for k, v in named_parts(parts))
-    lines = [f"CPU: {train + cpu.get('evaluation', 0.0):,.0f} CPU-seconds of user time: training {train:,.0f} "
-             f"({top}), evaluation {cpu.get('evaluation', 0.0):,.0f}."]
+    besides = cpu.get("groups_besides_training")
+    groups = "" if besides is None else f", the groups' final samples, H's agreement and setup {besides:,.0f}"
+    lines = [f"CPU: {train + (besides or 0.0) + cpu.get('evaluation', 0.0):,.0f} CPU-seconds of user time: training "
+             f"{train:,.0f} ({top}){groups}, evaluation {cpu.get('evaluation', 0.0):,.0f}."]
     if "training" in cost.get("wall_seconds", {}):
         w = cost["wall_seconds"]
         lines.append(f"Wall time: training {w['training']:,.0f} s, evaluation {w.get('evaluation', 0.0):,.0f} s.")

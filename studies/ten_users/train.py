@@ -65,18 +65,19 @@ def held_out_accuracy(algo, specs: list[RunSpec], panel: dict, held) -> tuple[di
     """H's agreement with its oracle's true utility on pairs of held-out writing of its own
     generator (consecutive samples paired), per preference run whose user is an oracle: on every
     pair whose utilities differ, and (``decided_agreement``) on the pairs the oracle decides."""
-    any_gap = {}
+    tests = []  # per preference run: its decisive pairs, scored by the stacked H in one call
     for p, r in enumerate(algo.pref_idx):
         spec = specs[r]
         user = panel.get(spec.user)
         if user is None:
+            tests.append(None)
             continue
         x = held[r].numpy()
         u = user.utility(x, spec.numeral)
         a, b = np.arange(0, len(x), 2), np.arange(1, len(x), 2)
         decisive = u[a] != u[b]
-        if decisive.any():
-            any_gap[spec.run] = algo.pref.accuracy(p, x[a][decisive], x[b][decisive], (u[a] > u[b])[decisive])
+        tests.append((x[a][decisive], x[b][decisive], (u[a] > u[b])[decisive]) if decisive.any() else None)
+    any_gap = {specs[r].run: acc for r, acc in zip(algo.pref_idx, algo.pref.accuracies(tests)) if acc is not None}
     return any_gap, decided_agreement(algo, specs, panel, [held[r] for r in algo.pref_idx])
 
 
