@@ -53,7 +53,7 @@ def _samples_png(algo, path: Path, n: int = 16) -> Path:
 def session_settings(cfg: HitlConfig, spec: RunSpec) -> dict:
     """What a session's answers depend on, bound to each of them in the log (``hitl.log``): the
     hyperparameters of Algorithm 2 and the run (user, numeral, seed)."""
-    return {"hitl": asdict(cfg), "run": asdict(spec)}
+    return {"hitl": cfg.identity(), "run": asdict(spec)}
 
 
 def session_locks(spec: RunSpec, log_path: Path, out: Path, replay: bool) -> list[Lock]:

@@ -34,12 +34,18 @@ default to a better variant and keep the faithful one selectable (``HitlConfig.p
   N images of its own iteration; with ``pair_pool = k`` they are chosen among the writing of
   its iteration and the ``k - 1`` before it (``k N`` images, kept as the 8 bits a user is shown),
   so that a generator that writes nearly one glyph per batch still offers pairs that differ.
+* ``query_sigma=0`` (the paper's line 5; an option of ours above 0): with ``query_sigma = s`` a
+  round's pairs are chosen among N numerals written for the query alone, ``xi ~ N(G(z), s^2 I)``
+  on a stream of their own, instead of the iteration's batch (written with ``Sigma``): the
+  user compares wider variations around what G writes now (an exploration policy for queries,
+  as preference-based RL separates the query distribution from the training policy).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 from sim.config import ConfigError
+from sim.trajectory import XY_MAX
 
 
 @dataclass
@@ -75,6 +81,7 @@ class HitlConfig:
     selection: str = "active"  # "random" (Algorithm 1, line 5) or "active" (ensemble disagreement)
     ensemble: int = 3  # preference networks per run (>= 2 for active selection); r^HP is their mean
     pair_pool: int = 1  # pairs chosen among the writing of the last pair_pool iterations (ours; 1: this batch, line 5)
+    query_sigma: float = 0.0  # pairs among N numerals written xi ~ N(G(z), query_sigma^2 I) (ours; 0: this batch, line 5)
     pessimism: float = 0.0  # r^HP = ensemble mean - pessimism * ensemble std (ours, 0: the mean)
     alpha_max: float = 0.7  # eq. 12's alpha never above this: D keeps 1 - alpha_max of the reward (ours; paper: 1)
     h_std_floor: float = 0.0  # standardized r^HP divided by max(its batch std, this), in H's logit units (ours, 0: z-score)
@@ -129,8 +136,26 @@ class HitlConfig:
         if not 1 <= self.pair_pool <= self.S:
             raise ConfigError(f"pair_pool={self.pair_pool} must lie in [1, S={self.S}]: the iterations since the "
                               "last preference round whose writing the pairs are chosen from")
+        if not 0 <= self.query_sigma <= XY_MAX:
+            raise ConfigError(f"query_sigma must lie in [0, {XY_MAX:g}] (board units; 0: the iteration's own batch); "
+                              f"got {self.query_sigma}")
+        if self.query_sigma > 0 and self.pair_pool > 1:
+            raise ConfigError("query_sigma and pair_pool both choose where a round's pairs come from; set one of them")
         if self.selection == "active" and self.ensemble < 2:
             raise ConfigError("active selection needs an ensemble of at least 2 preference networks")
+
+    # options added after studies, checkpoints and answer logs were first recorded, with the
+    # value at which each changes nothing: left out of ``identity`` there, so what was
+    # recorded before an option existed still matches settings that leave it off
+    LATER_OPTIONS = {"query_sigma": 0.0}
+
+    def identity(self) -> dict:
+        """The settings a checkpoint, an answer log or a study is recorded under: every field,
+        but a later option (``LATER_OPTIONS``) only where it is on."""
+        from dataclasses import asdict
+
+        return {k: v for k, v in asdict(self).items()
+                if not (k in self.LATER_OPTIONS and v == self.LATER_OPTIONS[k])}
 
     @classmethod
     def paper(cls, **overrides) -> "HitlConfig":

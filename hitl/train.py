@@ -229,12 +229,28 @@ class Algorithm2:
         fit_generator = torch_generator(cfg.seed, i, "H")
         rounds = cfg.rounds
         images, trajectories = batch[IMAGE][idx], batch["action"][idx]
+        if cfg.query_sigma > 0:
+            images, trajectories = self._query_writing(i)
         if cfg.pair_pool > 1:
             kept = [self._pair_pool.pop(j) for j in sorted(self._pair_pool)]
             images = torch.cat([u8.float() / 255 for u8, _ in kept], dim=1)
             trajectories = torch.cat([t for _, t in kept], dim=1)
         return self.preference_round(i, images, rngs, fit_generator, trajectories=trajectories,
                                      round_index=rounds.index(i), rounds=len(rounds))
+
+    @torch.no_grad()
+    def _query_writing(self, i: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """``query_sigma`` > 0: what round i's pairs are chosen among instead of the batch, N
+        numerals per preference run written ``xi ~ N(G(z), query_sigma^2 I)`` with G as it is
+        now, on a random stream of their own (the training streams are untouched).  Returns
+        images ``[P, N, 1, 28, 28]`` and trajectories ``[P, N, N_p, 3]``."""
+        cfg, idx = self.cfg, self.pref_idx
+        gen = torch_generator(cfg.seed, i, "query")
+        z = torch.randn(self.R, cfg.N, cfg.z_dim, generator=gen)
+        loc = self.G(z)[idx]
+        xi = loc + cfg.query_sigma * torch.randn(loc.shape, generator=gen)
+        images = self.env.writer.write(xi.reshape(-1, cfg.N_p, 3)).images
+        return torch.from_numpy(images).reshape(len(idx), cfg.N, 1, 28, 28), xi
 
     def _remember_for_pairs(self, i: int, batch: TensorDictBase) -> None:
         """Keep iteration i's writing of the preference runs if the next preference round
@@ -309,7 +325,7 @@ class Algorithm2:
 
     # -- checkpoints ----------------------------------------------------------------------
     def _identity(self) -> str:
-        return json.dumps({"config": asdict(self.cfg), "specs": [asdict(s) for s in self.specs]}, sort_keys=True)
+        return json.dumps({"config": self.cfg.identity(), "specs": [asdict(s) for s in self.specs]}, sort_keys=True)
 
     def save_checkpoint(self, path: str | Path) -> None:
         import io

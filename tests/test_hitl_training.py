@@ -123,6 +123,62 @@ def test_pair_pool_chooses_among_recent_iterations_and_resumes_mid_window(tmp_pa
         HitlConfig(S=4, pair_pool=5)
 
 
+def test_query_sigma_shows_wider_writing_of_the_current_generator_and_leaves_training_streams(tmp_path):
+    """query_sigma = s: a round's pairs are written for the query, xi ~ N(G(z), s^2 I) with G as it
+    is at the round, none of them an image of the iteration's batch; the pairs spread wider about
+    G's mean than the batch's (Sigma = 1); the iterations before the first round are the
+    defaults' bit for bit (the queries draw on a stream of their own); and a resumed run repeats."""
+    base = dict(T=24, H=3, S=4, K=4, N=16, checkpoint_every=5, seed=2)
+    cfg = HitlConfig(**base, query_sigma=3.0)
+    specs = [RunSpec("ink/1", 1, user="ink", seed=2), RunSpec("nopref/1", 1, preference=False, seed=2)]
+    shown, batches = [], {}
+
+    class Recording(InkRater):
+        def answer(self, q):
+            shown.append((q.iteration, q.extra["left_traj"], q.extra["right_traj"]))
+            return super().answer(q)
+
+    class Watched(Algorithm2):
+        def _collect(self, i):
+            batch = super()._collect(i)
+            batches[i] = (batch["action"][0].clone(), batch["loc"][0].clone())
+            return batch
+
+        def _query_writing(self, i):
+            images, xi = super()._query_writing(i)
+            with torch.no_grad():
+                means[i] = self.G(torch.randn(self.R, 4096, self.cfg.z_dim, generator=torch.Generator().manual_seed(i)))[0].mean(0)
+            return images, xi
+
+    means = {}
+    a = Watched(specs, {"ink": Recording()}, cfg).train()
+    assert len(shown) == cfg.K * len(cfg.rounds)
+    for i, left, right in shown:
+        acts = batches[i][0].numpy()
+        for t in (left, right):  # not an image of the iteration's own batch
+            assert np.abs(acts - t).reshape(len(acts), -1).max(-1).min() > 1e-3
+    # spread about the mean: the queries' trajectories against the batch's (sigma 3 against Sigma 1)
+    q_dev = np.concatenate([np.stack([l, r]) - means[i].numpy() for i, l, r in shown])
+    b_dev = np.concatenate([(batches[i][0] - batches[i][1]).numpy() for i in cfg.rounds])
+    assert 2.0 < q_dev.std() / b_dev.std() < 4.5
+    paper = Algorithm2(specs, {"ink": InkRater()}, HitlConfig(**base)).train(until=cfg.rounds[0] + 1)
+    assert a.history[:cfg.rounds[0]] == paper.history[:cfg.rounds[0]]
+    assert a.history[cfg.rounds[0]]["d_fake"] == paper.history[cfg.rounds[0]]["d_fake"]  # D steps before the round
+    c = Algorithm2(specs, {"ink": InkRater()}, cfg, out_dir=tmp_path).train(until=13)
+    d = Algorithm2(specs, {"ink": InkRater()}, cfg, out_dir=tmp_path)
+    assert c.iteration == 13 and d.iteration == 10  # resumed from the checkpoint of iteration 10
+    d.train()
+    plain = Algorithm2(specs, {"ink": InkRater()}, cfg).train()
+    assert plain.history == d.history and _state_equal(plain.pref.net.state_dict(), d.pref.net.state_dict())
+    # recorded settings: an option added later is part of them only where it is on, so a
+    # checkpoint or a study recorded before it existed still matches settings that leave it off
+    assert "query_sigma" not in HitlConfig().identity() and cfg.identity()["query_sigma"] == 3.0
+    with pytest.raises(ConfigError, match="query_sigma"):
+        HitlConfig(query_sigma=-1)
+    with pytest.raises(ConfigError, match="query_sigma and pair_pool"):
+        HitlConfig(query_sigma=2, pair_pool=3)
+
+
 def test_sigkill_mid_session_loses_no_answer_and_resumes(tmp_path):
     log_path, out = tmp_path / "log.sqlite", tmp_path / "run"
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [HERE, os.environ.get("PYTHONPATH")])))

@@ -84,7 +84,7 @@ def check_study(study: StudyConfig, cfg: HitlConfig, users) -> None:
 
 def study_identity(study: StudyConfig, cfg: HitlConfig) -> dict:
     """What the study's numbers depend on (``study.json``)."""
-    return {"study": {k: v for k, v in asdict(study).items() if k not in _NOT_IDENTITY}, "hitl": asdict(cfg)}
+    return {"study": {k: v for k, v in asdict(study).items() if k not in _NOT_IDENTITY}, "hitl": cfg.identity()}
 
 
 def log_settings(identity: dict, study: StudyConfig) -> dict:
