@@ -61,3 +61,28 @@ def test_critic_formulations_compute_the_same_function():
         ref = net(x)
         for name, f in candidates(10).items():
             torch.testing.assert_close(f(net, x), ref, rtol=1e-5, atol=1e-5, msg=name)
+
+
+def test_the_evaluation_is_timed_on_what_a_study_evaluates():
+    """time_evaluation runs the study's evaluate and write_report on placeholder metadata shaped
+    as load_results gives it (a key the evaluation reads and the bench does not supply would fail
+    here, as h_accuracy_decided once did in ``python -m studies.bench``)."""
+    import numpy as np
+
+    from oracles import load_panel
+    from sim.calibration import random_trajectories
+    from sim.fast_writer import FastWriter
+    from studies.bench.timing import time_evaluation
+    from studies.ten_users.config import StudyConfig
+    from studies.ten_users.plan import plan_runs
+
+    study = StudyConfig(users="Ada,Gus", numerals="3", seeds="0,1", samples=32, permutations=50,
+                        efficiency_users=1, efficiency_rounds=2)
+    cfg = HitlConfig(T=20, H=10, N=16, K=4)  # the efficiency rounds show N of half a pool of 32
+    panel = [u for u in load_panel() if u.name in ("Ada", "Gus")]
+    runs = plan_runs(study, [u.name for u in panel])
+    imgs = FastWriter().write(random_trajectories(study.samples * len(runs), seed=2)).images
+    imgs = imgs.reshape(len(runs), study.samples, 1, 28, 28)
+    index = {s.run: k for k, s in enumerate(runs)}
+    out = time_evaluation(study, cfg, panel, runs, lambda run: np.asarray(imgs[index[run]], np.float32))
+    assert out["evaluation_s"] > 0 and out["report_s"] > 0

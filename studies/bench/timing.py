@@ -150,13 +150,17 @@ def stack_seconds(stack: dict, cfg) -> dict[str, float]:
 
 def time_evaluation(study, cfg, users, specs_all, images_of) -> dict:
     """CPU seconds of the study's evaluation and report on writing ``images_of(run)``."""
-    from studies.ten_users.evaluate import evaluate
+    from studies.ten_users.evaluate import empty_meta, evaluate
     from studies.ten_users.report import write_report
 
     images = {s.run: images_of(s.run) for s in specs_all}
     flat = {"d_real": [0.5] * cfg.T, "d_fake": [0.5] * cfg.T, "h_accuracy": [(i, 0.5) for i in cfg.rounds]}
-    meta = {"h_accuracy": {s.run: 0.5 for s in specs_all if s.preference}, "curves": [flat],
-            "answers": {s.run: 0 for s in specs_all if s.preference}, "seconds": [0.0]}
+    meta = empty_meta()  # what load_results gives, one group's worth of placeholders
+    pref = [s.run for s in specs_all if s.preference]
+    for key in ("h_accuracy", "h_accuracy_decided", "h_accuracy_human"):
+        meta[key] = {r: 0.5 for r in pref}
+    meta.update(curves=[flat], answers={r: 0 for r in pref}, seconds=[0.0], cpu_seconds=[{}], group_cpu_seconds=[0.0],
+                peak_rss_bytes=[0])
     c = time.process_time()
     ev = evaluate(study, cfg, users, images, meta)
     t_eval = time.process_time() - c

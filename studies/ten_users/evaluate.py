@@ -19,10 +19,17 @@ GRADES = ("Poor", "Fair", "Good")
 D_ONLY = ""  # the discriminator-only framework's user: run_name(D_ONLY, d, s) is "nopref/d/s"
 
 
+def empty_meta() -> dict:
+    """The groups' metadata that ``evaluate`` and the report read, before any group is added:
+    per run H's three agreement measures and its answer count, per group its curves, seconds,
+    CPU seconds (by part and in all) and peak memory."""
+    return {"h_accuracy": {}, "h_accuracy_decided": {}, "h_accuracy_human": {}, "curves": [], "answers": {},
+            "seconds": [], "cpu_seconds": [], "group_cpu_seconds": [], "peak_rss_bytes": []}
+
+
 def load_results(dirs: list[Path]) -> tuple[dict[str, np.ndarray], dict]:
     """Each run's final writing ``{run: [n, 1, 28, 28]}`` and the groups' metadata."""
-    images, meta = {}, {"h_accuracy": {}, "h_accuracy_decided": {}, "h_accuracy_human": {}, "curves": [], "answers": {}, "seconds": [], "cpu_seconds": [],
-                        "group_cpu_seconds": [], "peak_rss_bytes": []}
+    images, meta = {}, empty_meta()
     for d in dirs:
         info = json.load(open(d / RESULT))
         arr = np.load(d / "result.npz")["images"].astype(np.float32) / 255
