@@ -95,13 +95,11 @@ class AnsweredPairs:
         return self.member_scores(images).mean(1)
 
     def accuracy(self, p: int, left, right, prefer_left) -> float:
-        """Agreement with decisive judgements on held-out pairs of run p."""
-        l = torch.as_tensor(np.asarray(left, np.float32))
-        r = torch.as_tensor(np.asarray(right, np.float32))
-        imgs = torch.zeros(self.P, 2 * len(l), 1, 28, 28)
-        imgs[p] = torch.cat([l, r])
-        s = self.scores(imgs)[p].numpy()
-        return float(((s[:len(l)] > s[len(l):]) == np.asarray(prefer_left, bool)).mean())
+        """Agreement with decisive judgements on held-out pairs of run p (``accuracies`` with
+        run p's pairs alone: the others' slots blank)."""
+        tests = [None] * self.P
+        tests[p] = (left, right, prefer_left)
+        return self.accuracies(tests)[p]
 
     def accuracies(self, tests) -> list[float | None]:
         """``accuracy`` of every run at once: ``tests[p]`` is run p's ``(left, right,
@@ -112,18 +110,18 @@ class AnsweredPairs:
         if len(tests) != self.P:
             raise ValueError(f"accuracies needs one entry per run ({self.P}); got {len(tests)}")
         n = max((len(t[0]) for t in tests if t is not None), default=0)
-        if n == 0:
-            return [None] * self.P
-        imgs = torch.zeros(self.P, 2 * n, 1, 28, 28)
-        for p, t in enumerate(tests):
-            if t is not None and len(t[0]):
-                k = len(t[0])
-                imgs[p, :k] = torch.as_tensor(np.asarray(t[0], np.float32))
-                imgs[p, k:2 * k] = torch.as_tensor(np.asarray(t[1], np.float32))
-        s = self.scores(imgs).numpy()
+        s = None
+        if n > 0:
+            imgs = torch.zeros(self.P, 2 * n, 1, 28, 28)
+            for p, t in enumerate(tests):
+                if t is not None and len(t[0]):
+                    k = len(t[0])
+                    imgs[p, :k] = torch.as_tensor(np.asarray(t[0], np.float32))
+                    imgs[p, k:2 * k] = torch.as_tensor(np.asarray(t[1], np.float32))
+            s = self.scores(imgs).numpy()
         out: list[float | None] = []
         for p, t in enumerate(tests):
-            if t is None or not len(t[0]):  # as ``accuracy``: no pairs, no agreement (nan)
+            if t is None or not len(t[0]):  # no pairs, no agreement (nan)
                 out.append(None if t is None else float("nan"))
                 continue
             k = len(t[0])

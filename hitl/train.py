@@ -222,19 +222,21 @@ class Algorithm2:
 
     def _preference_round(self, i: int, batch: TensorDictBase) -> dict:
         """Algorithm 1, lines 4-17, for every preference run at once (``hitl.preference_round``).
-        The pairs come from this iteration's batch (line 5) or, with ``pair_pool`` > 1, from the
-        writing of the last ``pair_pool`` iterations (``_remember_for_pairs``)."""
+        The pairs come from this iteration's batch (line 5), with ``pair_pool`` > 1 from the
+        writing of the last ``pair_pool`` iterations (``_remember_for_pairs``), with
+        ``query_sigma`` > 0 from writing of their own (``_query_writing``)."""
         cfg, idx = self.cfg, self.pref_idx
         rngs = [numpy_rng(self.specs[r].seed, self.specs[r].run, i, "pairs") for r in idx]
         fit_generator = torch_generator(cfg.seed, i, "H")
         rounds = cfg.rounds
-        images, trajectories = batch[IMAGE][idx], batch["action"][idx]
-        if cfg.query_sigma > 0:
+        if cfg.query_sigma > 0:  # (HitlConfig allows one of query_sigma and pair_pool)
             images, trajectories = self._query_writing(i)
-        if cfg.pair_pool > 1:
+        elif cfg.pair_pool > 1:
             kept = [self._pair_pool.pop(j) for j in sorted(self._pair_pool)]
             images = torch.cat([u8.float() / 255 for u8, _ in kept], dim=1)
             trajectories = torch.cat([t for _, t in kept], dim=1)
+        else:
+            images, trajectories = batch[IMAGE][idx], batch["action"][idx]
         return self.preference_round(i, images, rngs, fit_generator, trajectories=trajectories,
                                      round_index=rounds.index(i), rounds=len(rounds))
 

@@ -40,6 +40,10 @@ def human_bytes(n: float) -> str:
     return f"{int(n)} B"
 
 
+# the cost's part outside Algorithm 2 (``groups_besides_training``), in words
+GROUPS_BESIDES = "the groups' final samples, H's agreement and setup"
+
+
 def training_cpu_seconds(parts: dict[str, float]) -> float:
     """CPU seconds of training from its parts (``hitl.clock``): the parts of Algorithm 2, without
     the preference round's own parts (``"preference: ..."``), which its ``"preference"`` holds."""

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from sim.errors import Parser, UserError, one_error_path
-from studies.ten_users.cost import human_bytes, named_parts, training_cpu_seconds
+from studies.ten_users.cost import GROUPS_BESIDES, human_bytes, named_parts, training_cpu_seconds
 
 NOPREF = "nopref"
 
@@ -147,7 +147,7 @@ def cost_line(f: dict) -> str:
     besides = cpu.get("groups_besides_training")  # recorded since 2026-12-19
     total = train + (besides or 0.0) + cpu.get("evaluation", 0.0) + cpu.get("report", 0.0)
     named = ", ".join(f"{k} {v:,.0f}" for k, v in named_parts(parts))
-    groups = "" if besides is None else f"; the groups' final samples, H's agreement and setup {besides:,.0f}"
+    groups = "" if besides is None else f"; {GROUPS_BESIDES} {besides:,.0f}"
     line = (f"Cost: {total:,.0f} CPU-seconds of user time in all (training {train:,.0f}: {named}{groups}; "
             f"evaluation {cpu.get('evaluation', 0.0):,.0f}; report {cpu.get('report', 0.0):,.0f})")
     mem = (f.get("cost") or {}).get("memory")

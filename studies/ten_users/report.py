@@ -12,7 +12,7 @@ from hitl.config import HitlConfig
 from hitl.runs import NOPREF, run_name
 from sim.progress import NoPhase, Phase
 from studies.report import Report, curves_figure, grid_figure, heatmap_figure, save_figure, write_csv
-from studies.ten_users.cost import human_bytes, named_parts, training_cpu_seconds
+from studies.ten_users.cost import GROUPS_BESIDES, human_bytes, named_parts, training_cpu_seconds
 from studies.ten_users.config import StudyConfig
 from studies.ten_users.evaluate import GRADES, D_ONLY, Evaluation
 
@@ -139,7 +139,7 @@ def cost_lines(cost: dict) -> list[str]:
     train = training_cpu_seconds(parts)
     top = ", ".join(f"{k} {v:,.0f}" for k, v in named_parts(parts))
     besides = cpu.get("groups_besides_training")
-    groups = "" if besides is None else f", the groups' final samples, H's agreement and setup {besides:,.0f}"
+    groups = "" if besides is None else f", {GROUPS_BESIDES} {besides:,.0f}"
     lines = [f"CPU: {train + (besides or 0.0) + cpu.get('evaluation', 0.0):,.0f} CPU-seconds of user time: training "
              f"{train:,.0f} ({top}){groups}, evaluation {cpu.get('evaluation', 0.0):,.0f}."]
     if "training" in cost.get("wall_seconds", {}):
