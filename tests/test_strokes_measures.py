@@ -127,7 +127,8 @@ def test_selection_keeps_the_lowest_validation_fid_of_the_varied_or_the_last_gen
     for it, label, f, v in offers:
         for s in (varied, fid_only, final):
             s.offer(it, label, f, v, payload=(it, label))
-    assert varied.chosen == {"iteration": 5, "generator": "EMA", "val_fid": 3.0, "val_variety": 0.8}
+    assert varied.chosen == {"iteration": 5, "generator": "EMA", "temperature": 1.0, "val_fid": 3.0,
+                             "val_variety": 0.8}
     assert varied.kept == (5, "EMA")  # (10, G) has a lower FID but writes near copies
     assert fid_only.chosen["iteration"] == 10 and fid_only.kept == (10, "G")
     assert final.kept == (10, "EMA")
@@ -206,3 +207,92 @@ def test_the_papers_are_one_option_away():
         assert all(getattr(cfg, k) == 0 for k in extra)
     with pytest.raises(gan_study.ConfigError, match="ema"):
         gan_study.StrokesGanConfig(ema=1.5)
+
+
+# ------------------------------------------------------------------ sampling temperature
+
+
+def test_gan_temperature_one_is_the_softmax_and_zero_its_mode():
+    gan = StrokeGAN(FastWriter(n_points=5).write, seed=0)
+    z = gan.noise(64, torch.Generator().manual_seed(1))
+    base = gan.sample(64, z=z, gen=torch.Generator().manual_seed(2))
+    one = gan.sample(64, z=z, gen=torch.Generator().manual_seed(2), temperature=1.0)
+    np.testing.assert_array_equal(base.trajectory, one.trajectory)  # 1: the paper's sampling, bit for bit
+    pos_logits, wid_logits = gan.G(z)
+    mode = gan.sample(64, z=z, gen=torch.Generator().manual_seed(2), temperature=0.0)
+    assert torch.equal(mode.positions, pos_logits.argmax(-1)) and torch.equal(mode.widths, wid_logits.argmax(-1))
+
+
+def test_a_lower_gan_temperature_concentrates_the_draws():
+    """Drawn 4,000 times from one softmax: at temperature 0.5 the mode's share is that of
+    softmax(2 logits), more than at 1."""
+    from hitl.strokes.gan import sample_categorical
+    logits = torch.tensor([[0.0, 1.0, 2.0]]).expand(4000, 3)
+    for t in (1.0, 0.5):
+        draws = sample_categorical(logits, torch.Generator().manual_seed(0), temperature=t)
+        share = float((draws == 2).float().mean())
+        assert share == pytest.approx(float(torch.softmax(logits[0] / t, -1)[2]), abs=0.02)
+
+
+def test_lstm_temperature_scales_its_noise_and_zero_writes_the_means(bench):
+    from hitl.strokes.lstm import StrokeLSTMGAN
+    from studies.strokes.training import PrefixWriter
+    lstm = StrokeLSTMGAN(PrefixWriter("fast"), bench.mean_image("horizontal"), 2, seed=0)
+    noise = lstm.noise(16, torch.Generator().manual_seed(3))
+    roll = lambda **kw: lstm.rollout(16, noise=noise, gen=torch.Generator().manual_seed(4), **kw).points  # noqa: E731
+    np.testing.assert_array_equal(roll(), roll(temperature=1.0))
+    np.testing.assert_array_equal(roll(temperature=0.0), roll(deterministic=True))
+    spread = lambda pts: float(np.abs(pts - roll(temperature=0.0)).mean())  # noqa: E731
+    assert spread(roll(temperature=0.5)) == pytest.approx(0.5 * spread(roll()), rel=0.05)
+
+
+def test_selection_may_keep_a_lower_temperature_and_the_papers_choice_never_does():
+    varied, final = Selection("validation", 10, False, 0.7), Selection("final", 10, False, 0.7)
+    for it, t, f, v in ((10, 1.0, 5.0, 0.9), (10, 0.5, 3.0, 0.8), (10, 0.25, 2.0, 0.5)):
+        for s in (varied, final):
+            s.offer(it, "G", f, v, payload=t, temperature=t)
+    assert varied.chosen["temperature"] == 0.5 and varied.kept == 0.5  # 0.25 writes near copies
+    assert final.kept == 1.0
+
+
+def test_temperatures_must_include_one_and_be_numbers():
+    from studies.strokes.config import ConfigError, parse_temperatures
+    assert parse_temperatures("1, 0.7,0.5") == (1.0, 0.7, 0.5)
+    for bad in ("0.5", "1,-0.5", "1,x", "1,1", "", "1,inf"):
+        with pytest.raises(ConfigError, match="temperatures"):
+            parse_temperatures(bad)
+    with pytest.raises(ConfigError, match="temperatures"):
+        gan_study.StrokesGanConfig(temperatures="0.5")
+    assert gan_study.StrokesGanConfig(paper=True, temperatures="1,0.5").temperature_list == (1.0,)
+
+
+def test_the_study_scores_every_temperature_and_keeps_one_of_them(bench):
+    cfg = gan_study.StrokesGanConfig(types="horizontal", epochs=20, checkpoints=2, n_eval=40, ema=0.9,
+                                     temperatures="1,0.5", progress=False)
+    r = gan_study.train_type(cfg, bench, "horizontal", FastWriter(n_points=5).write)
+    assert {(x["generator"], x["temperature"]) for x in r["checkpoints"]} == \
+        {("G", 1.0), ("G", 0.5), ("EMA", 1.0), ("EMA", 0.5)}
+    c = r["chosen"]
+    row = next(x for x in r["checkpoints"] if (x["iteration"], x["generator"], x["temperature"]) ==
+               (c["iteration"], c["generator"], c["temperature"]))
+    assert row["val_fid"] == c["val_fid"] == min(x["val_fid"] for x in r["checkpoints"]
+                                                  if x["val_variety"] >= cfg.select_variety) \
+        if any(x["val_variety"] >= cfg.select_variety for x in r["checkpoints"]) else True
+    assert bench.evaluate("horizontal", r["kept"].images, seed=r["reference"])["fid"] == row["fid"]
+
+
+# ------------------------------------------------------------------ what the learners' actions allow
+
+
+def test_the_action_floor_nears_the_real_floor_with_many_points_and_not_with_two(bench):
+    """Real strokes rewritten at 32 points score near real against real; a curved stroke cut to
+    two points (a straight segment) scores far above it; G's nearest trajectory lies on pixel
+    centres and width levels."""
+    from hitl.strokes.gan import nearest_trajectory
+    n = 100
+    floor = bench.real_floor("right_falling", n)
+    assert bench.action_floor("right_falling", n, 32) < 2.0 * floor + 1.0
+    assert bench.action_floor("right_falling", n, 2) > 5 * floor  # 9x measured (this bench: 158 against 17.5)
+    t = nearest_trajectory(np.array([[[3.2, 27.9, 0.26], [-4.0, 30.0, 9.0], [14.5, 0.01, 0.0]]], np.float32), 20)
+    np.testing.assert_allclose(t, [[[3.5, 27.5, 0.25], [0.5, 27.5, 5.0], [14.5, 0.5, 0.25]]])
+    np.testing.assert_array_equal(nearest_trajectory(t, 20), t)

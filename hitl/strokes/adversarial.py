@@ -195,8 +195,10 @@ class AdversarialLearner:
         """Images ``[n, 1, 28, 28]`` of ``n`` freshly written strokes (the d-step's fakes)."""
         raise NotImplementedError
 
-    def generate(self, n: int, gen: torch.Generator | None = None, net: nn.Module | None = None) -> Written:
-        """``n`` strokes from ``net`` (default the current G; ``gen``: evaluation's own random numbers)."""
+    def generate(self, n: int, gen: torch.Generator | None = None, net: nn.Module | None = None,
+                 temperature: float = 1.0) -> Written:
+        """``n`` strokes from ``net`` (default the current G; ``gen``: evaluation's own random
+        numbers), sampled at ``temperature`` (1: the policy as trained; lower: less of its noise)."""
         raise NotImplementedError
 
     def g_step(self) -> dict:

@@ -25,6 +25,7 @@ The learner sees the robot only through ``write``: trajectories ``[B, T_N, 3]`` 
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -102,8 +103,24 @@ def widths_to_pressure(level: torch.Tensor, r_n: int) -> torch.Tensor:
     return (level.float() + 1.0) * (P_MAX / r_n)
 
 
-def sample_categorical(logits: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
-    """One draw from each softmax ``[..., K]`` by inverse CDF (much faster than multinomial)."""
+def nearest_trajectory(trajectory: np.ndarray, r_n: int) -> np.ndarray:
+    """The trajectory ``[..., 3]`` G can write nearest to ``trajectory``: each point moved to the
+    centre of its pixel (eq. 2's 784 positions) and its pressure to the nearest of the ``R_N``
+    width levels (eq. 3)."""
+    t = np.asarray(trajectory, np.float32).copy()
+    t[..., :2] = np.clip(np.floor(t[..., :2]), 0, 27) + 0.5
+    level = np.clip(np.round(t[..., 2] * r_n / P_MAX) - 1, 0, r_n - 1)
+    t[..., 2] = (level + 1) * (P_MAX / r_n)
+    return t
+
+
+def sample_categorical(logits: torch.Tensor, gen: torch.Generator, temperature: float = 1.0) -> torch.Tensor:
+    """One draw from each softmax ``[..., K]`` by inverse CDF (much faster than multinomial), of
+    ``softmax(logits / temperature)``: 1 is the softmax itself (eqs. 2, 3), lower sharpens it,
+    0 takes its mode (the draw still uses one number per softmax, so streams stay aligned)."""
+    if temperature != 1.0:
+        logits = logits / temperature if temperature > 0 else torch.where(
+            logits == logits.amax(-1, keepdim=True), 0.0, -math.inf)
     c = F.softmax(logits, -1).cumsum(-1)
     u = torch.rand(c.shape[:-1] + (1,), generator=gen, dtype=c.dtype) * c[..., -1:]
     return torch.searchsorted(c, u).squeeze(-1).clamp_max(logits.shape[-1] - 1)
@@ -131,16 +148,17 @@ class StrokeGAN(AdversarialLearner):
         """Z uniform in [-1, 1] (section III)."""
         return torch.rand(n, self.hp.Z, generator=gen or self.gen) * 2 - 1
 
-    def _draw(self, z: torch.Tensor, gen: torch.Generator | None = None,
-              net: nn.Module | None = None) -> tuple[Sample, torch.Tensor, torch.Tensor]:
+    def _draw(self, z: torch.Tensor, gen: torch.Generator | None = None, net: nn.Module | None = None,
+              temperature: float = 1.0) -> tuple[Sample, torch.Tensor, torch.Tensor]:
         """Algorithm 1 lines 4-11: G's softmaxes (eqs. 2, 3) and a position and a width drawn
         from them for each point (inverse-CDF sampling with this learner's generator, or
         ``gen``: evaluation draws its own numbers and leaves training's stream alone).  ``net``:
-        another generator of the same shape (G's moving average)."""
+        another generator of the same shape (G's moving average); ``temperature``: the
+        softmaxes' (:func:`sample_categorical`; training samples at 1, the paper's)."""
         gen = gen or self.gen
         pos_logits, wid_logits = (net or self.G)(z)
-        pos = sample_categorical(pos_logits.detach(), gen)
-        wid = sample_categorical(wid_logits.detach(), gen)
+        pos = sample_categorical(pos_logits.detach(), gen, temperature)
+        wid = sample_categorical(wid_logits.detach(), gen, temperature)
         xy = positions_to_xy(pos)
         p = widths_to_pressure(wid, self.hp.R_N)
         traj = torch.cat([xy, p[..., None]], -1).numpy().astype(np.float32)
@@ -148,9 +166,9 @@ class StrokeGAN(AdversarialLearner):
 
     @torch.no_grad()
     def sample(self, n: int, z: torch.Tensor | None = None, gen: torch.Generator | None = None,
-               net: nn.Module | None = None) -> Sample:
+               net: nn.Module | None = None, temperature: float = 1.0) -> Sample:
         """``n`` sampled strokes (noise drawn here unless given)."""
-        return self._draw(self.noise(n, gen) if z is None else z, gen, net)[0]
+        return self._draw(self.noise(n, gen) if z is None else z, gen, net, temperature)[0]
 
     @staticmethod
     def _log_prob(s: Sample, pos_logits: torch.Tensor, wid_logits: torch.Tensor) -> torch.Tensor:
@@ -195,7 +213,8 @@ class StrokeGAN(AdversarialLearner):
         return torch.as_tensor(self.write_strokes(self.sample(n).trajectory).images)
 
     @torch.no_grad()
-    def generate(self, n: int, gen: torch.Generator | None = None, net: nn.Module | None = None) -> Written:
+    def generate(self, n: int, gen: torch.Generator | None = None, net: nn.Module | None = None,
+                 temperature: float = 1.0) -> Written:
         """``n`` strokes from ``net`` (default the current G): trajectories ``[n, T_N, 3]``, images
         ``[n, 1, 28, 28]`` and tip paths."""
-        return self.write_strokes(self.sample(n, gen=gen, net=net).trajectory)
+        return self.write_strokes(self.sample(n, gen=gen, net=net, temperature=temperature).trajectory)

@@ -170,12 +170,13 @@ class StrokeLSTMGAN(AdversarialLearner):
 
     def rollout(self, n: int, noise: torch.Tensor | None = None, grad: bool = False,
                 deterministic: bool = False, gen: torch.Generator | None = None,
-                net: nn.Module | None = None) -> Rollout:
+                net: nn.Module | None = None, temperature: float = 1.0) -> Rollout:
         """Algorithm 1 lines 4-8: ``k`` loops of LSTM step, Gaussian sample, robot writes,
         camera looks.  With ``grad`` the log-likelihood keeps its graph for eq. 14;
         ``deterministic`` writes the means (no sampling); ``gen`` draws the random numbers
         (default: the learner's own stream); ``net`` another generator of the same shape
-        (G's moving average)."""
+        (G's moving average); ``temperature`` scales the Gaussian's standard deviations (eq. 3;
+        training samples at 1, the paper's; 0 writes the means, drawing the same numbers)."""
         gen = gen or self.gen
         G = net or self.G
         noise = self.noise(n, gen) if noise is None else noise
@@ -191,7 +192,8 @@ class StrokeLSTMGAN(AdversarialLearner):
                 mean, h, c = G.step(p, h, c, eps)
                 m = mean.detach().clone()
                 if not deterministic:
-                    m = m + self.std * torch.randn(m.shape, generator=gen)
+                    eps_m = torch.randn(m.shape, generator=gen)
+                    m = m + (self.std * eps_m if temperature == 1.0 else (temperature * self.std) * eps_m)
                 logp.append(gaussian_log_prob(m, mean, self.std))
                 points.append(m.numpy())
                 res = self.write(np.stack(points, 1))  # eq. 9: M_0, or M_{i-1} -> M_i added
@@ -214,6 +216,8 @@ class StrokeLSTMGAN(AdversarialLearner):
         return torch.as_tensor(self.rollout(n).images)
 
     @torch.no_grad()
-    def generate(self, n: int, gen: torch.Generator | None = None, net: nn.Module | None = None) -> Rollout:
-        """``n`` strokes from ``net`` (default the current LSTM; ``gen``: evaluation's own random numbers)."""
-        return self.rollout(n, gen=gen, net=net)
+    def generate(self, n: int, gen: torch.Generator | None = None, net: nn.Module | None = None,
+                 temperature: float = 1.0) -> Rollout:
+        """``n`` strokes from ``net`` (default the current LSTM; ``gen``: evaluation's own random
+        numbers) at the sampling ``temperature`` (:meth:`rollout`)."""
+        return self.rollout(n, gen=gen, net=net, temperature=temperature)

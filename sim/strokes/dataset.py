@@ -112,6 +112,20 @@ def draw_strokes(centrelines: np.ndarray, pressures: np.ndarray, writer: FastWri
     return images
 
 
+def resampled_tip_paths(centrelines: np.ndarray, pressures: np.ndarray, n: int) -> np.ndarray:
+    """Tip paths ``[N, n, 3]`` (x, y, pressure) at ``n`` equal-arc-length points of each
+    centreline ``[N, m, 2]`` with its pressure ``[N, m]``: the real strokes as a learner that
+    writes ``n`` points joined by straight segments would copy them (ends kept)."""
+    c = np.asarray(centrelines, np.float64)
+    s = np.concatenate([np.zeros((len(c), 1)), np.cumsum(np.linalg.norm(np.diff(c, axis=1), axis=-1), 1)], 1)
+    u = np.linspace(0.0, 1.0, n)
+    out = np.empty((len(c), n, 3), np.float32)
+    for i, (line, press, arc) in enumerate(zip(c, np.asarray(pressures, np.float64), s)):
+        t = u * arc[-1]
+        out[i] = np.stack([np.interp(t, arc, line[:, 0]), np.interp(t, arc, line[:, 1]), np.interp(t, arc, press)], -1)
+    return out
+
+
 def load_strokes(types=None, per_type: int = 800, seed: int = 0, frame_extent: float = 20.0,
                  pressure_jitter: float = 0.25, brush: BrushModel | None = None,
                  camera: Camera | None = None, progress: bool = False) -> StrokeSet:

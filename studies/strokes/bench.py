@@ -22,7 +22,8 @@ import torch
 from hitl.strokes.adversarial import Written
 from sim.classifier import GlyphClassifier, cached_classifier
 from sim.config import ConfigError
-from sim.strokes.dataset import StrokeSet, load_strokes
+from sim.fast_writer import FastWriter
+from sim.strokes.dataset import StrokeSet, load_strokes, resampled_tip_paths
 from studies.metrics import FeatureExtractor, fid, kid, variety
 from studies.strokes.measures import direction_fraction, distinct, human_paths, thickness_profiles, thickness_variation
 
@@ -127,6 +128,22 @@ class StrokeBench:
         a = self.train.of(name).images[:n]
         b = self.test.of(name).images[:n]
         return fid(self.features(a), self.features(b))
+
+    def action_floor(self, name: str, n: int, points: int, nearest=None) -> float:
+        """FID of ``n`` training real strokes rewritten through a learner's actions, against the
+        held-out reference a checkpoint's strokes are scored on: each resampled at ``points``
+        equal-arc-length points (:func:`~sim.strokes.dataset.resampled_tip_paths`), moved to
+        the nearest trajectory the learner can write (``nearest``, e.g. G's pixel centres and
+        width levels; none for the LSTM's continuous points) and written by the fast writer.
+        What a learner of ``points`` straight segments scores if it copied real strokes: the
+        part of the gap to :meth:`real_floor` that no training can close."""
+        train = self.train.of(name)
+        paths = resampled_tip_paths(train.centrelines[:n], train.pressures[:n], points)
+        if nearest is not None:
+            paths = nearest(paths)
+        images = np.asarray(FastWriter(n_points=points).write(paths).images)
+        fr, _ = self._reference(name, n, 0)
+        return fid(self.features(images), fr)
 
     def judge_accuracy(self) -> float:
         return float((self.judge.predict_proba(self.test.images).argmax(-1) == self.test.labels).mean())

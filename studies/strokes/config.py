@@ -44,6 +44,7 @@ class StrokeStudyConfig:
     ema: float = 0.99  # decay of the moving average of G's weights (EMA, evaluated beside G); 0 = none
     select: str = "validation"  # which generator is kept: "validation" (lowest validation FID) or "final"
     select_variety: float = 0.7  # ... among those at least this varied on the validation split (0: FID alone)
+    temperatures: str = "1"  # sampling temperatures selection may pick, comma-separated; "1" = the policy as trained
     per_type: int = 800  # real strokes per type (paper 001: "more than 500"): 500 train, 100 validation, 200 held out
     n_eval: int = 200  # strokes written per checkpoint for FID/KID/accuracy (= held-out per type)
     checkpoints: int = 20  # evaluations after the start, evenly spaced (the candidates of model selection)
@@ -58,7 +59,7 @@ class StrokeStudyConfig:
 
     PAPER_TYPES: ClassVar[tuple[str, ...]] = ()  # the study's paper's stroke types (each study sets them)
     PAPER: ClassVar[dict] = {"baseline": "none", "minibatch_kernels": 0, "diversity": 0.0, "direction": 0.0,
-                             "ema": 0.0, "select": "final"}  # what ``paper`` sets (a study may add to it)
+                             "ema": 0.0, "select": "final", "temperatures": "1"}  # what ``paper`` sets (a study may add to it)
 
     def __post_init__(self):
         if self.paper:
@@ -77,6 +78,7 @@ class StrokeStudyConfig:
             AdversarialHyper(**self.levers())
         except ValueError as exc:
             raise ConfigError(str(exc)) from None
+        self.temperature_list = parse_temperatures(self.temperatures)
         if self.writer not in WRITERS:
             raise ConfigError(f"writer must be one of {', '.join(WRITERS)}; got {self.writer!r}")
         self.check_positive("N", "g_steps", "d_steps", "per_type", "checkpoints", "threads")
@@ -97,6 +99,22 @@ class StrokeStudyConfig:
     def settings(self) -> dict:
         """What the results depend on (``config.json``, ``findings.json``)."""
         return {k: v for k, v in asdict(self).items() if k not in ("progress", "out")}
+
+
+def parse_temperatures(text) -> tuple[float, ...]:
+    """``"1,0.7,0.5"`` -> ``(1.0, 0.7, 0.5)``: the sampling temperatures model selection may pick
+    (the truncation trick of GANs, Brock et al. 2019: a generator sampled with less of its noise
+    trades variety for fidelity; the variety floor on selection keeps the trade honest).  1, the
+    policy as trained, must be among them (the curves, the last epoch's and the papers' choice
+    are at 1); each >= 0 (0: the mode of every softmax, or the LSTM's means)."""
+    try:
+        temps = tuple(float(x) for x in str(text).split(",") if x.strip())
+    except ValueError:
+        raise ConfigError(f"temperatures must be comma-separated numbers, e.g. '1,0.7,0.5'; got {text!r}") from None
+    if not temps or 1.0 not in temps or any(not 0 <= t < float("inf") for t in temps) or len(set(temps)) != len(temps):
+        raise ConfigError(f"temperatures must be distinct numbers >= 0 that include 1 (the policy as trained); "
+                          f"got {text!r}")
+    return temps
 
 
 def load_config(cls, args, section: str):

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import ClassVar
 
-from hitl.strokes.gan import GanHyper, StrokeGAN
+from hitl.strokes.gan import GanHyper, StrokeGAN, nearest_trajectory
 from sim.config import ConfigError
 from sim.strokes.types import PAPER_001_TYPES
 from studies.strokes.bench import StrokeBench
@@ -109,7 +109,9 @@ def train_type(cfg: StrokesGanConfig, bench: StrokeBench, name: str, robot, bar=
 
 def summarise(cfg: StrokesGanConfig, bench: StrokeBench, results: list[dict]) -> list[dict]:
     return [{"stroke_type": r["name"], "epochs": r["epochs"], "paper_epochs": PAPER_EPOCHS.get(r["name"]),
-             **scores(cfg, bench, r), "entropy_given_z": kept_row(r)["entropy_given_z"], "seconds": r["seconds"]}
+             **scores(cfg, bench, r, bench.action_floor(r["name"], cfg.n_eval, cfg.T_N,
+                                                         lambda t: nearest_trajectory(t, cfg.R_N))),
+             "entropy_given_z": kept_row(r)["entropy_given_z"], "seconds": r["seconds"]}
             for r in results]
 
 

@@ -140,7 +140,8 @@ def train_type(cfg: StrokesLstmConfig, bench: StrokeBench, name: str, robot, bar
 
 
 def summarise(cfg: StrokesLstmConfig, bench: StrokeBench, results: list[dict]) -> list[dict]:
-    return [{"stroke_type": r["name"], "loops_k": r["k"], "epochs": r["epochs"], **scores(cfg, bench, r),
+    return [{"stroke_type": r["name"], "loops_k": r["k"], "epochs": r["epochs"],
+             **scores(cfg, bench, r, bench.action_floor(r["name"], cfg.n_eval, r["k"])),
              "seconds": r["seconds"]} for r in results]
 
 

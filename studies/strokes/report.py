@@ -32,12 +32,15 @@ GOALS = {"fid_over_floor": 3.0, "variety": 0.7, "thickness_ratio": 0.7, "thickne
 
 COLUMNS = (
     "Every score is of the *kept* generator (`chosen_epoch`, `chosen_generator`: G or its moving average "
-    "EMA), chosen by the lowest FID against the *validation* real strokes among the checkpoints whose "
+    "EMA, `chosen_temperature`: the sampling temperature it writes at, 1 as trained), chosen by the lowest "
+    "FID against the *validation* real strokes among the candidates (checkpoint, generator, temperature) whose "
     "validation strokes are at least `select_variety` as varied as the real ones (the lowest of all when "
-    "none is; the last epoch's with `select = final`); the held-out real strokes below decide nothing.  `fid`: FID of `n_eval` written "
+    "none is; the last epoch's at temperature 1 with `select = final`); the held-out real strokes below decide nothing.  `fid`: FID of `n_eval` written "
     "against as many held-out real strokes of the type in the judge's feature space (lower is better; "
     "`fid_untrained` and `fid_last_epoch` beside it); `fid_real_vs_real`: real against real, the floor; "
-    "`fid_over_floor` their ratio.  `accuracy`: fraction the judge classifies as their type; `empty`: "
+    "`fid_over_floor` their ratio; `fid_action_floor`: training real strokes rewritten through the learner's "
+    "own actions (resampled at its points, moved to what it can write) against the same held-out strokes, "
+    "the part of the gap no training closes (`action_floor_over_floor` over the real floor).  `accuracy`: fraction the judge classifies as their type; `empty`: "
     "fraction with no ink.  `variety`: mean pairwise distance of the written strokes in the judge's "
     "feature space over that of as many held-out real strokes (real strokes ~1, one stroke for every "
     "noise 0); `distinct_of_64`: pixel-distinct images among 64 (paper 001's claim).  `thickness_ratio`: "
@@ -53,21 +56,30 @@ def lever_line(cfg) -> str:
     """The report's line on the levers of ours and the model selection."""
     return (f"Levers (0 = the paper): minibatch discrimination kernels {cfg.minibatch_kernels}, entropy reward "
             f"{cfg.diversity:g}, start reward {cfg.direction:g}, EMA decay {cfg.ema:g}; baseline `{cfg.baseline}`; "
-            f"kept generator: `select = {cfg.select}` (`select_variety = {cfg.select_variety:g}`).")
+            f"kept generator: `select = {cfg.select}` (`select_variety = {cfg.select_variety:g}`, sampling "
+            f"temperatures {', '.join(f'{t:g}' for t in cfg.temperature_list)}).")
 
 
 def kept_row(r: dict) -> dict:
     """The checkpoint row of a type's kept generator (``r``: :func:`~studies.strokes.training.train_stroke_type`'s)."""
     c = r["chosen"]
-    return next(x for x in r["checkpoints"] if x["iteration"] == c["iteration"] and x["generator"] == c["generator"])
+    return next(x for x in r["checkpoints"] if x["iteration"] == c["iteration"] and x["generator"] == c["generator"]
+                and x["temperature"] == c["temperature"])
 
 
-def scores(cfg, bench: StrokeBench, r: dict) -> dict:
+def as_trained(rows: list[dict]) -> list[dict]:
+    """The checkpoint rows at temperature 1 (the policy as trained: what the curves and the
+    last epoch's scores show)."""
+    return [x for x in rows if x["temperature"] == 1.0]
+
+
+def scores(cfg, bench: StrokeBench, r: dict, action_floor: float | None = None) -> dict:
     """One type's summary columns: the kept generator (``chosen_epoch``, ``chosen_generator``)
     and its held-out scores, with FID untrained and at the last epoch beside them; D's outputs
-    at the end of training."""
+    at the end of training.  ``action_floor``: the FID real strokes score when rewritten through
+    the learner's actions (:meth:`StrokeBench.action_floor`), given beside the real floor."""
     hist = r["history"]
-    rows = r["checkpoints"]
+    rows = as_trained(r["checkpoints"])
     c = r["chosen"]
     kept = kept_row(r)
     last = max(x["iteration"] for x in rows)
@@ -76,9 +88,12 @@ def scores(cfg, bench: StrokeBench, r: dict) -> dict:
     m = bench.measure(r["name"], r["kept"], r["reference"])
     tail = max(1, len(hist["d_fake"]) // 20)  # D's outputs: the mean over the last 5% of epochs
     return {
-        "chosen_epoch": c["iteration"], "chosen_generator": c["generator"],
+        "chosen_epoch": c["iteration"], "chosen_generator": c["generator"], "chosen_temperature": c["temperature"],
         "fid_untrained": rows[0]["fid"], "fid_last_epoch": final["fid"], "fid": kept["fid"],
-        "fid_real_vs_real": floor, "fid_over_floor": kept["fid"] / floor, "kid": m["kid"],
+        "fid_real_vs_real": floor, "fid_over_floor": kept["fid"] / floor,
+        **({} if action_floor is None else {"fid_action_floor": action_floor,
+                                            "action_floor_over_floor": action_floor / floor}),
+        "kid": m["kid"],
         "accuracy": kept["accuracy"], "empty": kept["empty"],
         "variety": m["variety"], "distinct_of_64": m["distinct_of_64"],
         "thickness_ratio": m["thickness_ratio"], "thickness_r": m["thickness_r"], "direction": m["direction"],
@@ -119,12 +134,13 @@ def goals_markdown(summary: list[dict], met: dict) -> str:
 
 def selection_table(results: list[dict]) -> list[dict]:
     """What the kept generator gains, per type, from the same run's checkpoints: held-out FID of
-    G and of its moving average at the last epoch and at their checkpoint of lowest validation
-    FID (variety aside), and of the kept one."""
+    G and of its moving average (sampled as trained, temperature 1) at the last epoch and at
+    their checkpoint of lowest validation FID (variety aside), and of the kept one (at its
+    temperature)."""
     out = []
     for r in results:
         row = {"stroke_type": r["name"]}
-        rows = r["checkpoints"]
+        rows = as_trained(r["checkpoints"])
         last = max(x["iteration"] for x in rows)
         for label in dict.fromkeys(x["generator"] for x in rows):
             mine = [x for x in rows if x["generator"] == label]
@@ -212,16 +228,16 @@ def save_discriminator_curves(path: Path, history: dict[str, dict[str, list]], t
 
 
 def save_fid_curves(path: Path, results: list[dict], floors: dict[str, float], title: str) -> Path:
-    """FID over training per type: held out (left; G solid, its moving average dashed, the
-    real-vs-real floor dotted, the kept generator starred) and validation (right: what model
-    selection reads)."""
+    """FID over training per type, sampled as trained (temperature 1): held out (left; G solid,
+    its moving average dashed, the real-vs-real floor dotted, the kept generator starred, at its
+    temperature) and validation (right: what model selection reads)."""
     plt = _plt()
     fig, (a, b) = plt.subplots(1, 2, figsize=(12, 4.4))
     for r in results:
         name = r["name"]
         color = None
         for label in dict.fromkeys(x["generator"] for x in r["checkpoints"]):
-            rows = [x for x in r["checkpoints"] if x["generator"] == label]
+            rows = [x for x in as_trained(r["checkpoints"]) if x["generator"] == label]
             ls = "-" if label == "G" else "--"
             tag = name.replace("_", " ") + ("" if label == "G" else f" ({label})")
             line, = a.plot([x["iteration"] for x in rows], [x["fid"] for x in rows], ls=ls, marker="o", ms=2,
@@ -318,9 +334,10 @@ def write_report(out: Path, found: dict, head: list[str], closing: str, figures:
     lines = head + [summary_markdown(found["summary"]), "", closing, "",
                     "Issue 20's goals per type (measured above):", "",
                     goals_markdown(found["summary"], found["goals"]), "",
-                    "What model selection gains: held-out FID of G (and of its moving average, EMA) at the last "
-                    "epoch and at the checkpoint of lowest validation FID (its epoch; variety aside), and of the "
-                    "generator kept (lowest validation FID among the varied enough):", "",
+                    "What model selection gains: held-out FID of G (and of its moving average, EMA) sampled as "
+                    "trained (temperature 1) at the last epoch and at the checkpoint of lowest validation FID (its "
+                    "epoch; variety aside), and of the generator kept (lowest validation FID among the varied "
+                    "enough, at its temperature):", "",
                     markdown_table(list(found["selection"][0]), [list(r.values()) for r in found["selection"]],
                                    digits=1), ""]
     for stem in figures:

@@ -5,7 +5,7 @@ at a time, evaluated at checkpoints.
 * :func:`stage_points` and :func:`stages`: when the written strokes are evaluated, and which of
   those evaluations are the papers' early, middle and final stages;
 * :class:`Selection`: which generator a study keeps (the lowest validation FID among the varied
-  enough, or the last);
+  enough, over checkpoints, G and its average, and sampling temperatures; or the last);
 * :func:`train_stroke_type`: one learner (:mod:`hitl.strokes`) trained on one type: per epoch
   ``g_steps`` g-steps and ``d_steps`` d-steps on real strokes drawn from the bench, the written
   strokes of G (and of its moving average) scored at every checkpoint: the validation FID that
@@ -85,12 +85,13 @@ SELECTIONS = ("validation", "final")
 class Selection:
     """Which generator a study keeps: model selection on the validation split.
 
-    ``"validation"``: of every checkpoint's generators (G, and its moving average when the
-    learner keeps one) the one with the lowest validation FID among those whose validation
+    A candidate is a checkpoint's generator (G, or its moving average when the learner keeps
+    one) sampled at one of the study's temperatures (1: the policy as trained).
+    ``"validation"``: the candidate with the lowest validation FID among those whose validation
     strokes are at least ``min_variety`` as varied as the validation real strokes (issue 20's
     0.7; 0: FID alone); when none is, the lowest validation FID of all (the first on a tie).
     ``"final"``: the papers' choice, the last epoch's generator (its moving average when there
-    is one).  :meth:`offer` sees a candidate's validation FID and variety
+    is one) at temperature 1.  :meth:`offer` sees a candidate's validation FID and variety
     (:meth:`StrokeBench.validate`) and nothing else, so the held-out strokes cannot sway the
     choice; it keeps the ``payload`` (the candidate's written strokes) of the one chosen."""
 
@@ -99,12 +100,13 @@ class Selection:
             raise ConfigError(f"select must be one of {', '.join(SELECTIONS)}; got {mode!r}")
         self.mode, self.last, self.final_label = mode, last_iteration, "EMA" if averaged else "G"
         self.min_variety = min_variety
-        self.best = {}  # "varied" / "any" -> (validation FID, iteration, generator, validation variety, payload)
+        self.best = {}  # "varied" / "any" -> (validation FID, iteration, generator, temperature, variety, payload)
 
-    def offer(self, iteration: int, generator: str, val_fid: float, val_variety: float, payload=None) -> None:
-        cand = (val_fid, iteration, generator, val_variety, payload)
+    def offer(self, iteration: int, generator: str, val_fid: float, val_variety: float, payload=None,
+              temperature: float = 1.0) -> None:
+        cand = (val_fid, iteration, generator, temperature, val_variety, payload)
         if self.mode == "final":
-            if iteration == self.last and generator == self.final_label:
+            if iteration == self.last and generator == self.final_label and temperature == 1.0:
                 self.best["any"] = cand
             return
         slots = ["any"] + (["varied"] if val_variety >= self.min_variety else [])
@@ -117,12 +119,13 @@ class Selection:
 
     @property
     def chosen(self) -> dict:
-        val, it, label, variety, _ = self._kept()
-        return {"iteration": it, "generator": label, "val_fid": val, "val_variety": variety}
+        val, it, label, temperature, variety, _ = self._kept()
+        return {"iteration": it, "generator": label, "temperature": temperature, "val_fid": val,
+                "val_variety": variety}
 
     @property
     def kept(self):
-        return self._kept()[4]
+        return self._kept()[5]
 
 
 def train_stroke_type(cfg, bench: StrokeBench, name: str, make_learner, bar=None, measures=None) -> dict:
@@ -132,13 +135,15 @@ def train_stroke_type(cfg, bench: StrokeBench, name: str, make_learner, bar=None
     from its seed; ``cfg`` is a :class:`~studies.strokes.config.StrokeStudyConfig`.  Every random
     stream is :func:`sim.seeding.stream_seed`'s of ``(cfg.seed, name, role)``, so a type's numbers
     are the same whether or not the other types are run.  At every checkpoint each of the
-    learner's generators (G and its moving average) writes the same noise: strokes for the
-    validation FID and variety (stream ``"validation"``), which :class:`Selection` reads, and ``cfg.n_eval``
-    strokes (stream ``"evaluation"``) scored against the held-out real strokes for the report
+    learner's generators (G and its moving average) writes the same noise at each of
+    ``cfg.temperature_list``'s sampling temperatures: strokes for the validation FID and variety
+    (stream ``"validation"``), which :class:`Selection` reads, and ``cfg.n_eval`` strokes (stream
+    ``"evaluation"``) scored against the held-out real strokes for the report
     (:meth:`StrokeBench.evaluate`, and ``measures(learner, net)``'s entries, if given).
 
-    Returns the type's history (per epoch), checkpoints (one row per checkpoint and generator),
-    ``chosen`` (the kept generator's iteration, name and validation FID) and its strokes
+    Returns the type's history (per epoch), checkpoints (one row per checkpoint, generator and
+    temperature), ``chosen`` (the kept generator's iteration, name, temperature and validation
+    FID) and its strokes
     ``kept`` (:class:`~hitl.strokes.adversarial.Written`), the strokes of the kept generator's
     kind at each stage (``stages``) and ``final`` (the last epoch's), and ``reference``, the seed
     of the held-out strokes it was scored against."""
@@ -156,17 +161,20 @@ def train_stroke_type(cfg, bench: StrokeBench, name: str, make_learner, bar=None
     for it in range(epochs + 1):
         if it in marks:
             for label, net in learner.generators().items():
-                val = learner.generate(bench.n_validation(name), gen=torch_generator(cfg.seed, name, "validation"),
-                                       net=net)
-                val_scores = bench.validate(name, val.images)
-                written = learner.generate(cfg.n_eval, gen=torch_generator(cfg.seed, name, "evaluation"), net=net)
-                row = {"iteration": it, "generator": label, "val_fid": val_scores["fid"],
-                       "val_variety": val_scores["variety"], **bench.evaluate(name, written.images, seed=reference),
-                       **(measures(learner, net) if measures else {})}
-                checks.append(row)
-                select.offer(it, label, val_scores["fid"], val_scores["variety"], written)
-                if it in at.values():
-                    staged[it, label] = written
+                extra = measures(learner, net) if measures else {}
+                for temperature in cfg.temperature_list:
+                    val = learner.generate(bench.n_validation(name), net=net, temperature=temperature,
+                                           gen=torch_generator(cfg.seed, name, "validation"))
+                    val_scores = bench.validate(name, val.images)
+                    written = learner.generate(cfg.n_eval, net=net, temperature=temperature,
+                                               gen=torch_generator(cfg.seed, name, "evaluation"))
+                    row = {"iteration": it, "generator": label, "temperature": temperature,
+                           "val_fid": val_scores["fid"], "val_variety": val_scores["variety"],
+                           **bench.evaluate(name, written.images, seed=reference), **extra}
+                    checks.append(row)
+                    select.offer(it, label, val_scores["fid"], val_scores["variety"], written, temperature)
+                    if it in at.values():
+                        staged[it, label, temperature] = written
         if it == epochs:
             break
         for _ in range(cfg.g_steps):
@@ -180,7 +188,7 @@ def train_stroke_type(cfg, bench: StrokeBench, name: str, make_learner, bar=None
         if bar is not None:
             bar.update(1)
     chosen = select.chosen
-    written = {s: staged[it, chosen["generator"]] for s, it in at.items()}
+    written = {s: staged[it, chosen["generator"], chosen["temperature"]] for s, it in at.items()}
     return {"name": name, "epochs": epochs, "history": hist, "checkpoints": checks, "stage_at": at,
             "stages": written, "final": written["final"], "chosen": chosen, "kept": select.kept, "reference": reference,
             "seconds": time.time() - t0}
