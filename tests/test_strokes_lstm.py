@@ -104,8 +104,10 @@ def test_means_lie_in_the_eq4_box(bench):
     assert (mean >= 0).all() and (mean[:, :2] <= 28).all() and (mean[:, 2] <= 4).all()  # t = (28, 28, 4)
 
 
-def test_default_loops_are_two_for_simple_and_five_for_complex_strokes():
-    loops = study.parse_loops(study.DEFAULT_LOOPS)
+def test_the_papers_loops_are_two_for_simple_and_five_for_complex_strokes_and_ours_five_for_all():
+    assert set(study.parse_loops(study.DEFAULT_LOOPS).values()) == {5}
+    assert study.StrokesLstmConfig(paper=True).loops == study.PAPER_LOOPS
+    loops = study.parse_loops(study.PAPER_LOOPS)
     assert {n for n, k in loops.items() if k == 2} == {"horizontal", "short_left_falling", "right_falling"}
     assert {n for n, k in loops.items() if k == 5} == {"horizontal_left_falling", "long_left_falling",
                                                        "vertical_turn_right_hook", "horizontal_hook"}
@@ -156,9 +158,11 @@ def test_same_seed_same_numbers(bench):
 
 @pytest.mark.parametrize("name, k", [("horizontal", 2), ("vertical_turn_right_hook", 5)])
 def test_training_writes_strokes_of_the_target_type_and_fid_falls(bench, name, k):
-    """Reduced Algorithm 1 of paper 002 (200 epochs at a higher learning rate than the default)."""
+    """Reduced Algorithm 1 of paper 002 (200 epochs at a higher learning rate than the default; the
+    paper's loops, G sampled as trained)."""
     cfg = study.StrokesLstmConfig(types=name, epochs=200, lr_g=1e-3, lr_d=2e-4, checkpoints=2, n_eval=100,
-                                  progress=False, ema=0.0)  # G itself, no moving average
+                                  progress=False, ema=0.0, loops=study.PAPER_LOOPS,
+                                  temperatures="1")  # G itself, no moving average
     assert cfg.loop_map[name] == k
     r = study.train_type(cfg, bench, name, make_robot("fast"))
     first, last = r["checkpoints"][0], r["checkpoints"][-1]
@@ -186,7 +190,7 @@ def test_the_3dof_arm_writes_in_the_loop(bench):
 def test_study_runs_end_to_end_and_writes_its_report(bench, tmp_path, monkeypatch):
     monkeypatch.setattr(strokes_cli, "prepare", lambda *a, **k: bench)  # start_study reuses the bench
     cfg = study.StrokesLstmConfig(types="short_left_falling,long_left_falling", epochs=6, checkpoints=2, n_eval=30,
-                                  out=str(tmp_path), progress=False)
+                                  out=str(tmp_path), progress=False, loops=study.PAPER_LOOPS)
     f = study.run_study(cfg)
     for name in ("report.md", "summary.csv", "checkpoints.csv", "history.csv", "loops.png", "stages.png",
                  "discriminator.png", "final_samples.png", "fid.png", "findings.json"):
@@ -194,5 +198,7 @@ def test_study_runs_end_to_end_and_writes_its_report(bench, tmp_path, monkeypatc
     found = json.loads((tmp_path / "findings.json").read_text())
     s = found["summary"]
     assert [r["loops_k"] for r in s] == [2, 5]
+    assert all(r["chosen_temperature"] in (1.0, 0.5, 0.25) for r in s)  # the default temperatures
+    assert [r["fid_rewritten"] > r["fid_real_vs_real"] for r in s] == [True, True]
     assert all(0.0 <= r["direction"] <= 1.0 for r in s)
     assert set(found["goals"]["long_left_falling"]) == {"fid_over_floor", "variety", "thickness", "direction"}

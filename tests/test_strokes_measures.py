@@ -284,15 +284,15 @@ def test_the_study_scores_every_temperature_and_keeps_one_of_them(bench):
 # ------------------------------------------------------------------ what the learners' actions allow
 
 
-def test_the_action_floor_nears_the_real_floor_with_many_points_and_not_with_two(bench):
+def test_the_rewritten_fid_nears_the_real_floor_with_many_points_and_not_with_two(bench):
     """Real strokes rewritten at 32 points score near real against real; a curved stroke cut to
     two points (a straight segment) scores far above it; G's nearest trajectory lies on pixel
     centres and width levels."""
     from hitl.strokes.gan import nearest_trajectory
     n = 100
     floor = bench.real_floor("right_falling", n)
-    assert bench.action_floor("right_falling", n, 32) < 2.0 * floor + 1.0
-    assert bench.action_floor("right_falling", n, 2) > 5 * floor  # 9x measured (this bench: 158 against 17.5)
+    assert bench.rewritten_fid("right_falling", n, 32) < 2.0 * floor + 1.0
+    assert bench.rewritten_fid("right_falling", n, 2) > 5 * floor  # 9x measured (this bench: 158 against 17.5)
     t = nearest_trajectory(np.array([[[3.2, 27.9, 0.26], [-4.0, 30.0, 9.0], [14.5, 0.01, 0.0]]], np.float32), 20)
     np.testing.assert_allclose(t, [[[3.5, 27.5, 0.25], [0.5, 27.5, 5.0], [14.5, 0.5, 0.25]]])
     np.testing.assert_array_equal(nearest_trajectory(t, 20), t)

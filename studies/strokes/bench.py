@@ -129,14 +129,15 @@ class StrokeBench:
         b = self.test.of(name).images[:n]
         return fid(self.features(a), self.features(b))
 
-    def action_floor(self, name: str, n: int, points: int, nearest=None) -> float:
+    def rewritten_fid(self, name: str, n: int, points: int, nearest=None) -> float:
         """FID of ``n`` training real strokes rewritten through a learner's actions, against the
         held-out reference a checkpoint's strokes are scored on: each resampled at ``points``
         equal-arc-length points (:func:`~sim.strokes.dataset.resampled_tip_paths`), moved to
         the nearest trajectory the learner can write (``nearest``, e.g. G's pixel centres and
         width levels; none for the LSTM's continuous points) and written by the fast writer.
-        What a learner of ``points`` straight segments scores if it copied real strokes: the
-        part of the gap to :meth:`real_floor` that no training can close."""
+        What a learner of ``points`` straight segments scores if it copied real strokes: how much
+        of the gap to :meth:`real_floor` its actions alone leave (equal arc length is a copy, not
+        the best one: points placed on a stroke's corners can do better)."""
         train = self.train.of(name)
         paths = resampled_tip_paths(train.centrelines[:n], train.pressures[:n], points)
         if nearest is not None:

@@ -7,7 +7,9 @@ Algorithm 1 of paper 001: per epoch one g-step (128-d noise, G's softmaxes over 
 20 widths for each of 5 points, sampling, the robot writes, W(.), D's output as the reward, the
 policy-gradient update of eqs. 7-10) and one d-step (as many fresh written strokes as real ones,
 eq. 6), in the loop both strokes studies share (``studies.strokes.training``).  The real
-strokes are KanjiVG's, drawn with the project's brush (``sim.strokes``).
+strokes are KanjiVG's, drawn with the project's brush (``sim.strokes``).  ``--temperatures 1,0.7,0.5``
+lets model selection also pick the softmaxes' sampling temperature (measured on three seeds: no
+gain that holds, so the default samples as trained, as the paper does).
 
 Scale: the paper trains 5,000 to 18,000 epochs per stroke type (section III-B), 64,500 in all;
 the default here is a tenth of each but at least 800 (``epoch_scale = 0.1``, ``min_epochs =
@@ -109,7 +111,7 @@ def train_type(cfg: StrokesGanConfig, bench: StrokeBench, name: str, robot, bar=
 
 def summarise(cfg: StrokesGanConfig, bench: StrokeBench, results: list[dict]) -> list[dict]:
     return [{"stroke_type": r["name"], "epochs": r["epochs"], "paper_epochs": PAPER_EPOCHS.get(r["name"]),
-             **scores(cfg, bench, r, bench.action_floor(r["name"], cfg.n_eval, cfg.T_N,
+             **scores(cfg, bench, r, bench.rewritten_fid(r["name"], cfg.n_eval, cfg.T_N,
                                                          lambda t: nearest_trajectory(t, cfg.R_N))),
              "entropy_given_z": kept_row(r)["entropy_given_z"], "seconds": r["seconds"]}
             for r in results]

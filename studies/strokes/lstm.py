@@ -10,10 +10,13 @@ one g-step (``k`` loops of: the LSTM reads the image written so far, a point is 
 Gaussian around its output, the robot writes the segment to it, the camera images the board;
 then D scores the whole stroke and the log-likelihoods of the ``k`` points are pushed up in
 proportion, eqs. 13-15) and one d-step (eq. 12), in the loop both strokes studies share
-(``studies.strokes.training``).  ``k = 2`` loops for the simple strokes, 5 for the complex ones
-(section 2.2; which is which is not listed in the paper: here the straight strokes horizontal,
-short left-falling and right-falling are simple, the turning or curving ones complex;
-``--loops`` changes it).
+(``studies.strokes.training``).  Paper 002 gives ``k = 2`` loops for the simple strokes, 5 for the
+complex ones (section 2.2; which is which is not listed in the paper: ``PAPER_LOOPS`` takes the
+straight strokes horizontal, short left-falling and right-falling as simple, the turning or
+curving ones as complex); the default is 5 for every type (ours, measured: two points make one
+straight segment, which no real short left-falling or right-falling stroke is), ``--loops``
+changes it and ``--paper true`` restores the paper's.  Model selection also picks the sampling
+temperature (``--temperatures``, default 1, 0.5, 0.25: the Gaussian's spread at 1, half, a quarter).
 
 The robot is the fast writer, or with ``--writer arm`` paper 002's 3-DOF arm in pybullet
 (closed-form inverse kinematics, eqs. 5-8, ``sim.kinematics``), which writes every loop's
@@ -52,8 +55,12 @@ from studies.strokes.report import (COLUMNS, STAGES, FigureTitles, findings, lev
                                     pad_columns, save_common_figures, save_panels, scores, write_report)
 from studies.strokes.training import make_robot, train_stroke_type
 
-DEFAULT_LOOPS = ("horizontal:2,short_left_falling:2,right_falling:2,"
-                 "horizontal_left_falling:5,long_left_falling:5,vertical_turn_right_hook:5,horizontal_hook:5")
+# section 2.2: 2 loops for the simple strokes, 5 for the complex ones (which is which: module docstring)
+PAPER_LOOPS = ("horizontal:2,short_left_falling:2,right_falling:2,"
+               "horizontal_left_falling:5,long_left_falling:5,vertical_turn_right_hook:5,horizontal_hook:5")
+# ours (measured, README): 5 for every type; two points make a straight segment, and real strokes
+# rewritten through two points score 8-52x the real floor, through five 0.9-3.2x (StrokeBench.rewritten_fid)
+DEFAULT_LOOPS = ",".join(f"{part.split(':')[0]}:5" for part in PAPER_LOOPS.split(","))
 
 
 def parse_loops(spec: str) -> dict[str, int]:
@@ -85,7 +92,7 @@ class StrokesLstmConfig(StrokeStudyConfig):
 
     hidden: int = 60  # LSTM hidden units (section 2.2)
     fc_hidden: int = 64  # f's first layer (eq. 2)
-    loops: str = DEFAULT_LOOPS  # k per type: 2 simple, 5 complex (section 2.2)
+    loops: str = DEFAULT_LOOPS  # k per type: 5 for all (ours); PAPER_LOOPS: 2 simple, 5 complex (section 2.2)
     sigma: float = 1.0  # Gaussian std of x and y in paper units (eqs. 3-4)
     sigma_z: float = 1.0  # Gaussian std of the press z; sigma * t_z / 28 scales it like x and y (eq. 4's t)
     t_z: float = 4.0  # eq. 4's t = (28, 28, t_z): the largest brush press
@@ -101,7 +108,8 @@ class StrokesLstmConfig(StrokeStudyConfig):
     out: str = "runs/strokes_lstm"
 
     PAPER_TYPES: ClassVar[tuple[str, ...]] = PAPER_002_TYPES
-    PAPER: ClassVar[dict] = {**StrokeStudyConfig.PAPER, "step_noise": 0}
+    temperatures: str = "1,0.5,0.25"  # sampling temperatures selection may pick (measured; "1" = as trained)
+    PAPER: ClassVar[dict] = {**StrokeStudyConfig.PAPER, "step_noise": 0, "loops": PAPER_LOOPS}
 
     def __post_init__(self):
         super().__post_init__()
@@ -141,7 +149,7 @@ def train_type(cfg: StrokesLstmConfig, bench: StrokeBench, name: str, robot, bar
 
 def summarise(cfg: StrokesLstmConfig, bench: StrokeBench, results: list[dict]) -> list[dict]:
     return [{"stroke_type": r["name"], "loops_k": r["k"], "epochs": r["epochs"],
-             **scores(cfg, bench, r, bench.action_floor(r["name"], cfg.n_eval, r["k"])),
+             **scores(cfg, bench, r, bench.rewritten_fid(r["name"], cfg.n_eval, r["k"])),
              "seconds": r["seconds"]} for r in results]
 
 

@@ -38,9 +38,11 @@ COLUMNS = (
     "none is; the last epoch's at temperature 1 with `select = final`); the held-out real strokes below decide nothing.  `fid`: FID of `n_eval` written "
     "against as many held-out real strokes of the type in the judge's feature space (lower is better; "
     "`fid_untrained` and `fid_last_epoch` beside it); `fid_real_vs_real`: real against real, the floor; "
-    "`fid_over_floor` their ratio; `fid_action_floor`: training real strokes rewritten through the learner's "
-    "own actions (resampled at its points, moved to what it can write) against the same held-out strokes, "
-    "the part of the gap no training closes (`action_floor_over_floor` over the real floor).  `accuracy`: fraction the judge classifies as their type; `empty`: "
+    "`fid_over_floor` their ratio; `fid_rewritten`: training real strokes rewritten through the learner's "
+    "own actions (resampled at its points by equal arc length, moved to what it can write) against the same "
+    "held-out strokes: what copying real strokes through those actions scores (`rewritten_over_floor` over "
+    "the real floor; a learner that places its points better, e.g. on a stroke's corners, can go below it).  "
+    "`accuracy`: fraction the judge classifies as their type; `empty`: "
     "fraction with no ink.  `variety`: mean pairwise distance of the written strokes in the judge's "
     "feature space over that of as many held-out real strokes (real strokes ~1, one stroke for every "
     "noise 0); `distinct_of_64`: pixel-distinct images among 64 (paper 001's claim).  `thickness_ratio`: "
@@ -73,11 +75,11 @@ def as_trained(rows: list[dict]) -> list[dict]:
     return [x for x in rows if x["temperature"] == 1.0]
 
 
-def scores(cfg, bench: StrokeBench, r: dict, action_floor: float | None = None) -> dict:
+def scores(cfg, bench: StrokeBench, r: dict, rewritten_fid: float | None = None) -> dict:
     """One type's summary columns: the kept generator (``chosen_epoch``, ``chosen_generator``)
     and its held-out scores, with FID untrained and at the last epoch beside them; D's outputs
-    at the end of training.  ``action_floor``: the FID real strokes score when rewritten through
-    the learner's actions (:meth:`StrokeBench.action_floor`), given beside the real floor."""
+    at the end of training.  ``rewritten_fid``: the FID real strokes score when rewritten through
+    the learner's actions (:meth:`StrokeBench.rewritten_fid`), given beside the real floor."""
     hist = r["history"]
     rows = as_trained(r["checkpoints"])
     c = r["chosen"]
@@ -91,8 +93,8 @@ def scores(cfg, bench: StrokeBench, r: dict, action_floor: float | None = None) 
         "chosen_epoch": c["iteration"], "chosen_generator": c["generator"], "chosen_temperature": c["temperature"],
         "fid_untrained": rows[0]["fid"], "fid_last_epoch": final["fid"], "fid": kept["fid"],
         "fid_real_vs_real": floor, "fid_over_floor": kept["fid"] / floor,
-        **({} if action_floor is None else {"fid_action_floor": action_floor,
-                                            "action_floor_over_floor": action_floor / floor}),
+        **({} if rewritten_fid is None else {"fid_rewritten": rewritten_fid,
+                                            "rewritten_over_floor": rewritten_fid / floor}),
         "kid": m["kid"],
         "accuracy": kept["accuracy"], "empty": kept["empty"],
         "variety": m["variety"], "distinct_of_64": m["distinct_of_64"],
