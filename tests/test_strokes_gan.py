@@ -183,3 +183,15 @@ def test_study_runs_end_to_end_and_writes_its_report(bench, tmp_path, monkeypatc
     assert {"G_last", "EMA_best_val", "kept"} <= set(found["selection"][0])
     assert found["cpu_seconds"] > 0
     assert "KanjiVG" in (tmp_path / "report.md").read_text()
+
+
+def test_the_convolutional_discriminator_is_an_option_and_the_paper_keeps_the_mlp():
+    from hitl.strokes.lstm import CnnDiscriminator
+    gan = StrokeGAN(FastWriter(n_points=5).write, GanHyper(d_arch="cnn"), seed=0)
+    assert isinstance(gan.D, CnnDiscriminator) and gan.D(torch.zeros(3, 1, 28, 28)).shape == (3,)
+    assert isinstance(StrokeGAN(FastWriter(n_points=5).write, seed=0).D, StrokeDiscriminator)
+    assert study.StrokesGanConfig(paper=True, d_arch="cnn").hyper().d_arch == "mlp"
+    with pytest.raises(study.ConfigError, match="d_arch"):
+        study.StrokesGanConfig(d_arch="resnet")
+    with pytest.raises(ValueError, match="d_arch"):
+        GanHyper(d_arch="resnet")

@@ -38,6 +38,9 @@ from sim.seeding import torch_generator
 from sim.trajectory import P_MAX
 
 
+D_ARCHS = ("mlp", "cnn")
+
+
 @dataclass
 class GanHyper(AdversarialHyper):
     """Paper 001's sizes (sections II-B, II-C, III) and the optimiser settings (with ``batch``
@@ -51,10 +54,13 @@ class GanHyper(AdversarialHyper):
     lr_g: float = 5e-4  # Adam (section II-D names Adam and RMSprop)
     lr_d: float = 2e-4
     entropy_bonus: float = 0.0  # weight of the policy's softmax entropy given z in the loss; 0 = the paper
+    d_arch: str = "mlp"  # D: "mlp" (784-128-1, section II-B) or "cnn" (paper 002's Figure 4 network)
 
     def __post_init__(self):
         super().__post_init__()
         self.check_positive("Z", "T_N", "R_N", "d_hidden")
+        if self.d_arch not in D_ARCHS:
+            raise ValueError(f"d_arch must be one of {', '.join(D_ARCHS)}; got {self.d_arch!r}")
         if self.K != 784:
             raise ValueError("K is the 784 pixel positions of the 28x28 frame (eq. 2)")
 
@@ -140,9 +146,12 @@ class StrokeGAN(AdversarialLearner):
     def __init__(self, write, hp: GanHyper | None = None, seed: int = 0, human_start=None):
         hp = hp or GanHyper()
         # fused Adam: one kernel over G's 2.6 M parameters (about 5x the default on CPU)
-        super().__init__(write, hp, seed, lambda: StrokeGenerator(hp),
-                         lambda kernels, dims: StrokeDiscriminator(hp.d_hidden, kernels, dims), fused=True,
-                         human_start=human_start)
+        if hp.d_arch == "cnn":  # ours, an option: the convolutional D of paper 002 (Figure 4)
+            from hitl.strokes.lstm import CnnDiscriminator
+            make_d = CnnDiscriminator
+        else:
+            make_d = lambda kernels, dims: StrokeDiscriminator(hp.d_hidden, kernels, dims)  # noqa: E731
+        super().__init__(write, hp, seed, lambda: StrokeGenerator(hp), make_d, fused=True, human_start=human_start)
 
     def noise(self, n: int, gen: torch.Generator | None = None) -> torch.Tensor:
         """Z uniform in [-1, 1] (section III)."""

@@ -33,7 +33,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import ClassVar
 
-from hitl.strokes.gan import GanHyper, StrokeGAN, nearest_trajectory
+from hitl.strokes.gan import D_ARCHS, GanHyper, StrokeGAN, nearest_trajectory
 from sim.config import ConfigError
 from sim.strokes.types import PAPER_001_TYPES
 from studies.strokes.bench import StrokeBench
@@ -71,6 +71,7 @@ class StrokesGanConfig(StrokeStudyConfig):
     lr_g: float = 5e-4
     lr_d: float = 2e-4
     entropy_bonus: float = 0.0  # weight of G's softmax entropy given z in the loss (the RL entropy bonus)
+    d_arch: str = "mlp"  # D: "mlp" (784-128-1, section II-B) or "cnn" (paper 002's convolutional D; ours)
     epochs: int = 0  # per stroke type; 0 = the paper's epochs (section III-B) x epoch_scale,
     epoch_scale: float = 0.1  # but at least min_epochs
     min_epochs: int = 800
@@ -78,11 +79,13 @@ class StrokesGanConfig(StrokeStudyConfig):
     out: str = "runs/strokes_gan"
 
     PAPER_TYPES: ClassVar[tuple[str, ...]] = PAPER_001_TYPES
-    PAPER: ClassVar[dict] = {**StrokeStudyConfig.PAPER, "entropy_bonus": 0.0}
+    PAPER: ClassVar[dict] = {**StrokeStudyConfig.PAPER, "entropy_bonus": 0.0, "d_arch": "mlp"}
 
     def __post_init__(self):
         super().__post_init__()
         self.check_positive("Z", "T_N", "R_N")
+        if self.d_arch not in D_ARCHS:
+            raise ConfigError(f"d_arch must be one of {', '.join(D_ARCHS)}; got {self.d_arch!r}")
         if self.epochs < 0 or self.min_epochs < 1 or self.epoch_scale <= 0:
             raise ConfigError(f"epochs must be >= 0, min_epochs >= 1 and epoch_scale > 0; got {self.epochs}, "
                               f"{self.min_epochs}, {self.epoch_scale}")
@@ -94,7 +97,7 @@ class StrokesGanConfig(StrokeStudyConfig):
 
     def hyper(self) -> GanHyper:
         return GanHyper(Z=self.Z, T_N=self.T_N, R_N=self.R_N, lr_g=self.lr_g, lr_d=self.lr_d,
-                        entropy_bonus=self.entropy_bonus, **self.levers())
+                        entropy_bonus=self.entropy_bonus, d_arch=self.d_arch, **self.levers())
 
 
 def robot_for(cfg: StrokesGanConfig):
