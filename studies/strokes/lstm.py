@@ -59,7 +59,7 @@ from studies.strokes.training import make_robot, train_stroke_type
 PAPER_LOOPS = ("horizontal:2,short_left_falling:2,right_falling:2,"
                "horizontal_left_falling:5,long_left_falling:5,vertical_turn_right_hook:5,horizontal_hook:5")
 # ours (measured, README): 5 for every type; two points make a straight segment, and real strokes
-# rewritten through two points score 8-52x the real floor, through five 0.9-3.2x (StrokeBench.rewritten_fid)
+# rewritten through two points score 7.7-52x the real floor, through five 0.9-3.2x (StrokeBench.rewritten_fid)
 DEFAULT_LOOPS = ",".join(f"{part.split(':')[0]}:5" for part in PAPER_LOOPS.split(","))
 
 
@@ -193,11 +193,15 @@ def report(cfg: StrokesLstmConfig, bench: StrokeBench, results: list[dict], wall
     closing = (f"Mean accuracy of the kept generators' strokes: {100 * mean_accuracy(summary):.1f}% "
                f"(chance {100 / len(bench.data.names):.1f}%); mean fraction written in KanjiVG's point order: "
                f"{100 * mean_dir:.1f}%.")
+    loops_said = "the paper's (2 simple, 5 complex)" if cfg.loops == PAPER_LOOPS else cfg.loops
     notes = ("Notes: eqs. 11-12 print `sigmoid` where the GAN loss has `log`, eqs. 13-14 a product of "
              "log-likelihoods where the text means the log of their product (a sum); eq. 4's covariance is read "
              "in paper units (std `sigma`), see `hitl/strokes/lstm.py`.  The loop image is the fixed board frame "
              "(`loop_view = frame`) so that the LSTM sees where the pen is; D sees W(.) of the stroke, as the real "
-             "strokes are.  `--paper true` runs the paper's algorithm (every lever above off, no step noise).")
+             "strokes are.  Loops per type (`loops_k`): "
+             f"{loops_said}.  "
+             "`--paper true` runs the paper's algorithm (every lever above off, no step noise, its 2/5 loops, "
+             "sampling as trained).")
     found = findings(cfg, bench, summary, results, wall, cpu, direction_goal=True)
     found["mean_direction"] = mean_dir
     return write_report(out, found, head, closing, ["loops", "stages", "discriminator", "final_samples", "fid"], notes)
