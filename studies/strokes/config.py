@@ -58,8 +58,9 @@ class StrokeStudyConfig:
     paper: bool = False  # the papers' algorithm: every lever of ours off (overrides the settings above)
 
     PAPER_TYPES: ClassVar[tuple[str, ...]] = ()  # the study's paper's stroke types (each study sets them)
+    # what ``paper`` sets (a study may add to it)
     PAPER: ClassVar[dict] = {"baseline": "none", "minibatch_kernels": 0, "diversity": 0.0, "direction": 0.0,
-                             "ema": 0.0, "select": "final", "temperatures": "1"}  # what ``paper`` sets (a study may add to it)
+                             "ema": 0.0, "select": "final", "temperatures": "1"}
 
     def __post_init__(self):
         if self.paper:
