@@ -23,7 +23,7 @@ The robot is the fast writer, or with ``--writer arm`` paper 002's 3-DOF arm in 
 segment in the physics simulation (about 20x slower than the fast writer; use fewer epochs).
 
 Scale: paper 002 does not give its number of epochs (paper 001, its predecessor, trains 5,000 to
-18,000 per type); the default, 600 epochs per type at batch 64, runs in a few minutes on two CPU
+18,000 per type); the default, 900 epochs per type at batch 64, runs in about seven minutes on two CPU
 cores.
 
 Report (``out/``): ``report.md``; ``summary.csv`` (per type, for the generator kept by model
@@ -101,7 +101,7 @@ class StrokesLstmConfig(StrokeStudyConfig):
     diversity: float = 0.5  # the entropy reward's weight (measured: variety >= 0.7 for every type; 0 = paper)
     lr_g: float = 3e-4
     lr_d: float = 1e-4
-    epochs: int = 600  # per stroke type
+    epochs: int = 900  # per stroke type (measured: 600 -> 900 lowers FID on every seed tried, README)
     loop_view: str = "frame"  # the loop camera: "frame" (fixed board frame) or "trimmed" (W)
     loop_threshold: float = 0.5  # binarise the loop image (section 3.2); <= 0: keep grey levels
     arm: str = "three_dof"  # with writer="arm": paper 002's 3-DOF arm
