@@ -23,7 +23,7 @@ The robot is the fast writer, or with ``--writer arm`` paper 002's 3-DOF arm in 
 segment in the physics simulation (about 20x slower than the fast writer; use fewer epochs).
 
 Scale: paper 002 does not give its number of epochs (paper 001, its predecessor, trains 5,000 to
-18,000 per type); the default, 900 epochs per type at batch 64, runs in about seven minutes on two CPU
+18,000 per type); the default, 900 epochs per type at batch 64, runs in about five minutes on two CPU
 cores.
 
 Report (``out/``): ``report.md``; ``summary.csv`` (per type, for the generator kept by model
