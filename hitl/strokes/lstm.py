@@ -192,8 +192,7 @@ class StrokeLSTMGAN(AdversarialLearner):
                 mean, h, c = G.step(p, h, c, eps)
                 m = mean.detach().clone()
                 if not deterministic:
-                    eps_m = torch.randn(m.shape, generator=gen)
-                    m = m + (self.std * eps_m if temperature == 1.0 else (temperature * self.std) * eps_m)
+                    m = m + (temperature * self.std) * torch.randn(m.shape, generator=gen)  # 1.0 * std is std
                 logp.append(gaussian_log_prob(m, mean, self.std))
                 points.append(m.numpy())
                 res = self.write(np.stack(points, 1))  # eq. 9: M_0, or M_{i-1} -> M_i added

@@ -27,6 +27,7 @@ from sim.datasets import stratified_indices
 from sim.fast_writer import FastWriter
 from sim.seeding import numpy_rng
 from sim.strokes.kanjivg import KVG_FRAME, kanjivg_centrelines, select
+from sim.strokes.svg import resample
 from sim.strokes.types import STROKE_TYPES, StrokeType, StrokeTypeError, resolve_types, stroke_type
 
 PAPER_FRAME = 28.0  # the writing frame [0, 28] (paper 000 eq. 4)
@@ -114,16 +115,11 @@ def draw_strokes(centrelines: np.ndarray, pressures: np.ndarray, writer: FastWri
 
 def resampled_tip_paths(centrelines: np.ndarray, pressures: np.ndarray, n: int) -> np.ndarray:
     """Tip paths ``[N, n, 3]`` (x, y, pressure) at ``n`` equal-arc-length points of each
-    centreline ``[N, m, 2]`` with its pressure ``[N, m]``: the real strokes as a learner that
-    writes ``n`` points joined by straight segments would copy them (ends kept)."""
-    c = np.asarray(centrelines, np.float64)
-    s = np.concatenate([np.zeros((len(c), 1)), np.cumsum(np.linalg.norm(np.diff(c, axis=1), axis=-1), 1)], 1)
-    u = np.linspace(0.0, 1.0, n)
-    out = np.empty((len(c), n, 3), np.float32)
-    for i, (line, press, arc) in enumerate(zip(c, np.asarray(pressures, np.float64), s)):
-        t = u * arc[-1]
-        out[i] = np.stack([np.interp(t, arc, line[:, 0]), np.interp(t, arc, line[:, 1]), np.interp(t, arc, press)], -1)
-    return out
+    centreline ``[N, m, 2]`` with its pressure ``[N, m]`` (:func:`sim.strokes.svg.resample`): the
+    real strokes as a learner that writes ``n`` points joined by straight segments would copy
+    them (ends kept)."""
+    paths = np.concatenate([np.asarray(centrelines), np.asarray(pressures)[..., None]], -1)
+    return np.stack([resample(p, n) for p in paths]).astype(np.float32)
 
 
 def load_strokes(types=None, per_type: int = 800, seed: int = 0, frame_extent: float = 20.0,

@@ -109,13 +109,15 @@ def arc_length(poly: np.ndarray) -> float:
 
 
 def resample(poly: np.ndarray, n: int) -> np.ndarray:
-    """``n`` points at equal arc length along a polyline (first and last points kept)."""
+    """``n`` points at equal arc length along a polyline ``[m, 2]`` (first and last points kept).
+    Columns after the first two (e.g. a pressure) are carried along, interpolated at the same
+    points; the arc length is that of (x, y)."""
     poly = np.asarray(poly, dtype=np.float64)
-    seg = np.linalg.norm(np.diff(poly, axis=0), axis=1)
+    seg = np.linalg.norm(np.diff(poly[:, :2], axis=0), axis=1)
     keep = np.concatenate([[True], seg > 1e-9])
     poly, seg = poly[keep], seg[seg > 1e-9]
     if len(poly) < 2:
         return np.repeat(poly[:1], n, axis=0)
     s = np.concatenate([[0.0], np.cumsum(seg)])
     t = np.linspace(0.0, s[-1], n)
-    return np.stack([np.interp(t, s, poly[:, 0]), np.interp(t, s, poly[:, 1])], axis=1)
+    return np.stack([np.interp(t, s, col) for col in poly.T], axis=1)

@@ -33,7 +33,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import ClassVar
 
-from hitl.strokes.gan import D_ARCHS, GanHyper, StrokeGAN, nearest_trajectory
+from hitl.strokes.gan import GanHyper, StrokeGAN, nearest_trajectory
 from sim.config import ConfigError
 from sim.strokes.types import PAPER_001_TYPES
 from studies.strokes.bench import StrokeBench
@@ -84,8 +84,10 @@ class StrokesGanConfig(StrokeStudyConfig):
     def __post_init__(self):
         super().__post_init__()
         self.check_positive("Z", "T_N", "R_N")
-        if self.d_arch not in D_ARCHS:
-            raise ConfigError(f"d_arch must be one of {', '.join(D_ARCHS)}; got {self.d_arch!r}")
+        try:
+            self.hyper()  # GanHyper's own checks (d_arch, ...), as a ConfigError before any work
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
         if self.epochs < 0 or self.min_epochs < 1 or self.epoch_scale <= 0:
             raise ConfigError(f"epochs must be >= 0, min_epochs >= 1 and epoch_scale > 0; got {self.epochs}, "
                               f"{self.min_epochs}, {self.epoch_scale}")
