@@ -227,8 +227,6 @@ class PreferenceLearner(AnsweredPairs):
             both = images[torch.cat([2 * pair, 2 * pair + 1], 1)]  # [P E, 2 m, 1, 28, 28]: lefts, then rights
             if self.shift:
                 both = self._shifted(both, gen)
-            if self.shift:
-                both = self._shifted(both, gen)
             out = self.loss(TensorDict(left=both[:, :m], right=both[:, m:], mu=mus[pair], weight=w))
             self.opt.zero_grad()
             out["loss_preference"].backward()

@@ -259,3 +259,25 @@ def test_shift_augmentation_moves_each_image_within_its_bound():
     where = y.reshape(150, 28 * 28).argmax(1)
     dy, dx = where // 28 - 14, where % 28 - 14
     assert dy.abs().max() == 2 and dx.abs().max() == 2 and len(set(zip(dy.tolist(), dx.tolist()))) == 25
+
+
+def test_fit_shifts_each_training_image_once():
+    # the images eq. 2 sees in fit are moved by at most h_shift pixels (the augmentation was
+    # applied twice before 2026-12-19: up to 2 h_shift)
+    from hitl.preference import PreferenceLearner
+
+    h = PreferenceLearner([0, 1], ensemble=3, shift=1)
+    img = np.zeros((1, 28, 28), np.float32)
+    img[0, 14, 14] = 1.0
+    for p in range(2):
+        for _ in range(4):
+            h.add(p, img, img, 1.0)
+    seen = []
+    loss = h.loss
+    h.loss = lambda td: (seen.append(td["left"].clone()), loss(td))[1]
+    h.fit(5, 16, torch.Generator().manual_seed(0))
+    left = torch.cat([s.reshape(-1, 28 * 28) for s in seen])
+    left = left[left.sum(1) > 0]  # padding rows are blank
+    where = left.argmax(1)
+    dy, dx = where // 28 - 14, where % 28 - 14
+    assert len(left) > 20 and dy.abs().max() == 1 and dx.abs().max() == 1
