@@ -276,8 +276,7 @@ def test_fit_shifts_each_training_image_once():
     loss = h.loss
     h.loss = lambda td: (seen.append(td["left"].clone()), loss(td))[1]
     h.fit(5, 16, torch.Generator().manual_seed(0))
-    left = torch.cat([s.reshape(-1, 28 * 28) for s in seen])
-    left = left[left.sum(1) > 0]  # padding rows are blank
+    left = torch.cat([s.reshape(-1, 28 * 28) for s in seen])  # padding slots repeat pair 0: inked too
     where = left.argmax(1)
     dy, dx = where // 28 - 14, where % 28 - 14
     assert len(left) > 20 and dy.abs().max() == 1 and dx.abs().max() == 1
