@@ -26,7 +26,14 @@ their own defaults from measurements, see the README):
 * ``direction``: a reward for landing the brush at the end where people start the stroke
   (:func:`start_reward`), which D, seeing only the finished image, cannot give;
 * ``ema``: an exponential moving average of G's weights (Yazici et al. 2019), an evaluation-time
-  generator that does not take part in training.
+  generator that does not take part in training;
+* :meth:`AdversarialLearner.imitate`: behaviour cloning before Algorithm 1, maximum likelihood
+  of demonstrations (the real training strokes resampled to the learner's points) under G's
+  policy, the pre-training of SeqGAN (Yu et al. 2017) and of GAIL with BC (Jena et al. 2020);
+  the adversarial steps then start from a G that already writes the type; ``imitation_weight``
+  keeps that likelihood in every g-step's loss (the behaviour-cloning term of DAPG, Rajeswaran
+  et al. 2018, and of GAIL with BC), so the adversarial reward corrects G without walking it away
+  from the demonstrations.
 
 With any of the extra rewards, D's reward and each extra reward are standardised within the
 batch and summed with their weights (as the numeral learner mixes its rewards); the baseline
@@ -70,13 +77,15 @@ class AdversarialHyper:
     diversity_k: int = 3  # its k-th nearest neighbour
     direction: float = 0.0  # weight of the start reward; 0 = D's reward only
     ema: float = 0.0  # decay of the moving average of G's weights; 0 = no average
+    imitation_weight: float = 0.0  # weight of the demonstrations' likelihood in each g-step; 0 = REINFORCE only
+    imitation_samples: int = 1  # noise draws per demonstration, the best one's likelihood counts; 1 = plain MLE
 
     def __post_init__(self):
         if self.baseline not in BASELINES:
             raise ValueError(f"unknown baseline {self.baseline!r}; choose one of {', '.join(BASELINES)}")
-        self.check_positive("batch", "minibatch_dims", "diversity_k")
-        if self.minibatch_kernels < 0 or self.diversity < 0 or self.direction < 0:
-            raise ValueError("minibatch_kernels, diversity and direction must be >= 0")
+        self.check_positive("batch", "minibatch_dims", "diversity_k", "imitation_samples")
+        if self.minibatch_kernels < 0 or self.diversity < 0 or self.direction < 0 or self.imitation_weight < 0:
+            raise ValueError("minibatch_kernels, diversity, direction and imitation_weight must be >= 0")
         if not 0.0 <= self.ema < 1.0:
             raise ValueError(f"ema must lie in [0, 1); got {self.ema}")
         if self.diversity and not 1 <= self.diversity_k < self.batch:
@@ -188,6 +197,7 @@ class AdversarialLearner:
         if hp.direction and human_start is None:
             raise ValueError("the start reward (direction > 0) needs the type's human_start")
         self.human_start = None if human_start is None else np.asarray(human_start, np.float32)
+        self.demos = None  # (count, demonstration_data) once :meth:`imitate` has seen demonstrations
 
     # ---------------------------------------------------------------- what a learner supplies
 
@@ -203,6 +213,27 @@ class AdversarialLearner:
 
     def g_step(self) -> dict:
         raise NotImplementedError
+
+    def demonstration_data(self, demos: np.ndarray):
+        """What :meth:`imitation_loss` reads of the demonstrations ``[N, points, 3]`` (paper units),
+        prepared once (e.g. the frames the LSTM would see when writing them)."""
+        raise NotImplementedError
+
+    def demonstration_log_prob(self, data, idx: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        """``[len(idx)]`` log-likelihoods of the demonstrations ``idx`` under G's policy given
+        G's ``noise`` (one row each; the same log-probability the g-step's REINFORCE weights,
+        eqs. 7 / 13)."""
+        raise NotImplementedError
+
+    def imitation_loss(self, data, idx: torch.Tensor) -> torch.Tensor:
+        """Minus the mean log-likelihood of the demonstrations ``idx``, each under the best of
+        ``imitation_samples`` fresh noise draws (1: plain maximum likelihood, whose noise G
+        learns to ignore; more: the best-of-many objective, Bhattacharyya et al. 2018, a hard-EM
+        form of implicit maximum likelihood, Li and Malik 2018, under which the noise comes to
+        choose the stroke's shape and its variety comes from the noise as the papers intend)."""
+        m, n = self.hp.imitation_samples, len(idx)
+        logp = self.demonstration_log_prob(data, idx.repeat(m), self.noise(n * m)).view(m, n)
+        return -logp.amax(0).mean()
 
     # ---------------------------------------------------------------- shared
 
@@ -235,13 +266,46 @@ class AdversarialLearner:
 
     def ascend(self, loss: torch.Tensor, r_d: torch.Tensor) -> dict:
         """One optimiser step of G on ``loss`` (then the moving average, if any); the g-step's
-        numbers (``reward``: D's mean output on the batch)."""
+        numbers (``reward``: D's mean output on the batch).  With ``imitation_weight`` the
+        demonstrations' likelihood joins the loss."""
+        if self.hp.imitation_weight:
+            if self.demos is None:
+                raise RuntimeError("imitation_weight > 0 needs demonstrations: call imitate(demos, steps) first")
+            loss = loss + self.hp.imitation_weight * self.demonstration_loss()
         self.opt_g.zero_grad()
         loss.backward()
         self.opt_g.step()
         if self.G_ema is not None:
             self.average()
         return {"reward": float(r_d.mean()), "g_loss": float(loss.detach())}
+
+    def demonstration_loss(self) -> torch.Tensor:
+        """:meth:`imitation_loss` of ``batch`` demonstrations drawn from the learner's stream."""
+        n, data = self.demos
+        return self.imitation_loss(data, torch.randint(n, (min(self.hp.batch, n),), generator=self.gen))
+
+    def imitate(self, demos: np.ndarray, steps: int, lr: float = 1e-3) -> dict:
+        """Behaviour cloning (ours, not in the papers): ``steps`` Adam steps (its own optimiser,
+        learning rate ``lr``) on :meth:`demonstration_loss`; the moving average, if any, then
+        starts at the cloned G, and the demonstrations stay for ``imitation_weight``'s term.
+        Returns the loss over the first and the last tenth of the steps (``steps`` may be 0)."""
+        demos = np.asarray(demos, np.float32)
+        if demos.ndim != 3 or demos.shape[-1] != 3 or len(demos) < 1:
+            raise ValueError(f"demonstrations must be [N, points, 3]; got shape {demos.shape}")
+        self.demos = (len(demos), self.demonstration_data(demos))
+        opt = torch.optim.Adam(self.G.parameters(), lr=lr)
+        losses = []
+        for _ in range(steps):
+            loss = self.demonstration_loss()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            losses.append(float(loss.detach()))
+        if self.G_ema is not None:
+            self.G_ema.load_state_dict(self.G.state_dict())
+        tenth = max(1, steps // 10)
+        return {"steps": steps, "loss_first": float(np.mean(losses[:tenth])) if losses else float("nan"),
+                "loss_last": float(np.mean(losses[-tenth:])) if losses else float("nan")}
 
     @torch.no_grad()
     def average(self) -> None:

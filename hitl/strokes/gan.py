@@ -208,6 +208,28 @@ class StrokeGAN(AdversarialLearner):
         res = self.write(trajectory)
         return Written(trajectory, np.asarray(res.images, dtype=np.float32), res.tip_paths)
 
+    @property
+    def n_points(self) -> int:
+        """Points per stroke, T_N."""
+        return self.hp.T_N
+
+    def demonstration_data(self, demos: np.ndarray):
+        """The demonstrations as G's choices: each point's pixel position and width level
+        (:func:`nearest_trajectory`)."""
+        if demos.shape[1] != self.hp.T_N:
+            raise ValueError(f"demonstrations have {demos.shape[1]} points; this G writes T_N={self.hp.T_N}")
+        t = nearest_trajectory(demos, self.hp.R_N)
+        pos = np.floor(t[..., 1]).astype(np.int64) * 28 + np.floor(t[..., 0]).astype(np.int64)
+        level = np.round(t[..., 2] * self.hp.R_N / P_MAX).astype(np.int64) - 1
+        return torch.as_tensor(pos), torch.as_tensor(level)
+
+    def demonstration_log_prob(self, data, idx: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        """Eq. 7's log-probability of the demonstrated positions and widths given the noise z
+        (G's points are independent given z: with one z per demonstration, maximum likelihood
+        fits each point's marginal; the best of several z lets z carry the stroke's shape)."""
+        s = Sample(noise, data[0][idx], data[1][idx], None)
+        return self._log_prob(s, *self.G(noise))
+
     def g_step(self) -> dict:
         """One g-step (Algorithm 1 lines 4-13): sample, write, reward by D(W(G(z))), eq. 10 update."""
         s, pos_logits, wid_logits = self._draw(self.noise(self.hp.batch))

@@ -204,6 +204,35 @@ class StrokeLSTMGAN(AdversarialLearner):
                        tip_paths=res.tip_paths, inputs=np.stack(inputs, 1), frames=np.stack(frames, 1),
                        log_prob=log_prob, step_noise=np.stack(eps_all, 1))
 
+    @property
+    def n_points(self) -> int:
+        """Points per stroke: one per loop."""
+        return self.k
+
+    @torch.no_grad()
+    def demonstration_data(self, demos: np.ndarray):
+        """The demonstrations' points and the LSTM's input at each loop had it written them
+        (teacher forcing): ``p_0`` blank, then the loop camera's image of the first ``i`` points."""
+        if demos.shape[1] != self.k:
+            raise ValueError(f"demonstrations have {demos.shape[1]} points; this LSTM writes k={self.k}")
+        inputs = [np.zeros((len(demos), 1, 28, 28), np.float32)]
+        for i in range(1, self.k):
+            inputs.append(np.asarray(self.camera(self.write(demos[:, :i]).tip_paths), np.float32))
+        return torch.as_tensor(demos), torch.as_tensor(np.stack(inputs, 1))
+
+    def demonstration_log_prob(self, data, idx: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        """Eq. 13's log-likelihood of the demonstrations ``idx`` given ``c_0``'s ``noise``,
+        teacher-forced (each loop sees the demonstration written so far)."""
+        points, inputs = data[0][idx], data[1][idx]
+        n = len(idx)
+        h, c = self.G.initial_state(self.mean_image, noise)
+        logp = 0.0
+        for i in range(self.k):
+            eps = torch.randn(n, self.hp.step_noise, generator=self.gen) if self.hp.step_noise else None
+            mean, h, c = self.G.step(inputs[:, i], h, c, eps)
+            logp = logp + gaussian_log_prob(points[:, i], mean, self.std)
+        return logp
+
     def g_step(self) -> dict:
         """One g-step: a batch of closed-loop rollouts, rewards D(G(p_0, h_0, c_0)), eq. 15 update."""
         r = self.rollout(self.hp.batch, grad=True)

@@ -146,6 +146,13 @@ class StrokeBench:
         fr, _ = self._reference(name, n, 0)
         return fid(self.features(images), fr)
 
+    def demonstrations(self, name: str, points: int) -> np.ndarray:
+        """The training real strokes of ``name`` as trajectories of ``points`` equal-arc-length
+        points ``[N, points, 3]`` (x, y, pressure; KanjiVG's point order): what behaviour cloning
+        fits (the training part only, as D's ``X_real``)."""
+        train = self.train.of(name)
+        return resampled_tip_paths(train.centrelines, train.pressures, points)
+
     def judge_accuracy(self) -> float:
         return float((self.judge.predict_proba(self.test.images).argmax(-1) == self.test.labels).mean())
 

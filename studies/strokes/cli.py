@@ -39,10 +39,10 @@ def run_stroke_study(cfg, desc: str, make_robot, train_type, report) -> dict:
 
 
 def type_line(s: dict, middle: str = "", tail: str = "") -> str:
-    """One stroke type's line of the command line's summary: FID untrained -> kept (its epoch,
+    """One stroke type's line of the command line's summary: FID at the start (untrained, or cloned) -> kept (its epoch,
     generator and sampling temperature), the real-vs-real floor, variety and accuracy (``middle``
     after the type's name, ``tail`` at the end)."""
-    return (f"  {s['stroke_type']:26s}{middle} FID {s['fid_untrained']:7.1f} -> {s['fid']:6.1f} at "
+    return (f"  {s['stroke_type']:26s}{middle} FID {s['fid_start']:7.1f} -> {s['fid']:6.1f} at "
             f"{s['chosen_epoch']:5d} {s['chosen_generator']:3s} t{s['chosen_temperature']:<4g} "
             f"(real {s['fid_real_vs_real']:5.1f}, "
             f"x{s['fid_over_floor']:5.1f})  variety {s['variety']:.2f}  accuracy {s['accuracy']:.2f}{tail}")

@@ -18,7 +18,8 @@ from sim.writers import WRITERS
 from studies.strokes.training import SELECTIONS
 
 # the fields of hitl.strokes.adversarial.AdversarialHyper a study config sets under the same name
-LEVERS = ("minibatch_kernels", "minibatch_dims", "diversity", "diversity_k", "direction", "ema")
+LEVERS = ("minibatch_kernels", "minibatch_dims", "diversity", "diversity_k", "direction", "ema", "imitation_weight",
+          "imitation_samples")
 
 
 @dataclass
@@ -42,6 +43,10 @@ class StrokeStudyConfig:
     diversity_k: int = 3
     direction: float = 0.0  # weight of the start reward (brush lands where people start); 0 = D's only
     ema: float = 0.99  # decay of the moving average of G's weights (EMA, evaluated beside G); 0 = none
+    imitation: int = 0  # steps of behaviour cloning on the training strokes before Algorithm 1; 0 = the papers
+    imitation_lr: float = 1e-3  # its Adam learning rate
+    imitation_weight: float = 0.0  # the demonstrations' likelihood kept in every g-step's loss; 0 = REINFORCE only
+    imitation_samples: int = 1  # noise draws per demonstration, the best counts (best of many); 1 = plain MLE
     select: str = "validation"  # which generator is kept: "validation" (lowest validation FID) or "final"
     select_variety: float = 0.7  # ... among those at least this varied on the validation split (0: FID alone)
     temperatures: str = "1"  # sampling temperatures selection may pick, comma-separated; "1" = the policy as trained
@@ -60,7 +65,8 @@ class StrokeStudyConfig:
     PAPER_TYPES: ClassVar[tuple[str, ...]] = ()  # the study's paper's stroke types (each study sets them)
     # what ``paper`` sets (a study may add to it)
     PAPER: ClassVar[dict] = {"baseline": "none", "minibatch_kernels": 0, "diversity": 0.0, "direction": 0.0,
-                             "ema": 0.0, "select": "final", "temperatures": "1"}
+                             "ema": 0.0, "select": "final", "temperatures": "1", "imitation": 0,
+                             "imitation_weight": 0.0}
 
     def __post_init__(self):
         if self.paper:
@@ -82,6 +88,8 @@ class StrokeStudyConfig:
         self.temperature_list = parse_temperatures(self.temperatures)
         if self.writer not in WRITERS:
             raise ConfigError(f"writer must be one of {', '.join(WRITERS)}; got {self.writer!r}")
+        if self.imitation < 0 or not self.imitation_lr > 0:
+            raise ConfigError(f"imitation must be >= 0 and imitation_lr > 0; got {self.imitation}, {self.imitation_lr}")
         self.check_positive("N", "g_steps", "d_steps", "per_type", "checkpoints", "threads")
 
     def check_positive(self, *names: str) -> None:

@@ -2,7 +2,8 @@
 
 * :func:`scores`: the summary columns both studies report for a type: the kept generator
   (chosen epoch) and its held-out scores (FID and its real-vs-real floor, KID, judge accuracy,
-  empty strokes, variety, thickness, writing direction), FID untrained and at the last epoch,
+  empty strokes, variety, thickness, writing direction), FID at the start (untrained, or cloned
+  from the demonstrations with ``imitation``) and at the last epoch,
   D's outputs;
 * :func:`goals` and :func:`selection_table`: issue 20's goals per type, and what model
   selection gains over the last epoch's generator;
@@ -37,7 +38,7 @@ COLUMNS = (
     "validation strokes are at least `select_variety` as varied as the real ones (the lowest of all when "
     "none is; the last epoch's at temperature 1 with `select = final`); the held-out real strokes below decide nothing.  `fid`: FID of `n_eval` written "
     "against as many held-out real strokes of the type in the judge's feature space (lower is better; "
-    "`fid_untrained` and `fid_last_epoch` beside it); `fid_real_vs_real`: real against real, the floor; "
+    "`fid_start`, before the first adversarial step (untrained, or after behaviour cloning with `imitation` > 0, whose loss over its first and last tenth of steps is `imitation_loss_first` / `imitation_loss_last`), and `fid_last_epoch` beside it); `fid_real_vs_real`: real against real, the floor; "
     "`fid_over_floor` their ratio; `fid_rewritten`: training real strokes rewritten through the learner's "
     "own actions (resampled at its points by equal arc length, moved to what it can write) against the same "
     "held-out strokes: what copying real strokes through those actions scores (`rewritten_over_floor` over "
@@ -77,7 +78,8 @@ def as_trained(rows: list[dict]) -> list[dict]:
 
 def scores(cfg, bench: StrokeBench, r: dict, rewritten_fid: float | None = None) -> dict:
     """One type's summary columns: the kept generator (``chosen_epoch``, ``chosen_generator``)
-    and its held-out scores, with FID untrained and at the last epoch beside them; D's outputs
+    and its held-out scores, with FID at the start (before the first adversarial step) and at
+    the last epoch beside them; D's outputs
     at the end of training.  ``rewritten_fid``: the FID real strokes score when rewritten through
     the learner's actions (:meth:`StrokeBench.rewritten_fid`), given beside the real floor."""
     hist = r["history"]
@@ -91,7 +93,9 @@ def scores(cfg, bench: StrokeBench, r: dict, rewritten_fid: float | None = None)
     tail = max(1, len(hist["d_fake"]) // 20)  # D's outputs: the mean over the last 5% of epochs
     return {
         "chosen_epoch": c["iteration"], "chosen_generator": c["generator"], "chosen_temperature": c["temperature"],
-        "fid_untrained": rows[0]["fid"], "fid_last_epoch": final["fid"], "fid": kept["fid"],
+        "fid_start": rows[0]["fid"], "fid_last_epoch": final["fid"], "fid": kept["fid"],
+        **({} if not r.get("imitation") else {"imitation_loss_first": r["imitation"]["loss_first"],
+                                              "imitation_loss_last": r["imitation"]["loss_last"]}),
         "fid_real_vs_real": floor, "fid_over_floor": kept["fid"] / floor,
         **({} if rewritten_fid is None else {"fid_rewritten": rewritten_fid,
                                             "rewritten_over_floor": rewritten_fid / floor}),

@@ -148,6 +148,9 @@ def train_stroke_type(cfg, bench: StrokeBench, name: str, make_learner, bar=None
     kind at each stage (``stages``) and ``final`` (the last epoch's), and ``reference``, the seed
     of the held-out strokes it was scored against."""
     learner = make_learner(stream_seed(cfg.seed, name, "learner"))
+    imitation = None  # behaviour cloning first (ours; cfg.imitation steps, 0 = the papers)
+    if cfg.imitation or cfg.imitation_weight:
+        imitation = learner.imitate(bench.demonstrations(name, learner.n_points), cfg.imitation, cfg.imitation_lr)
     real = torch.as_tensor(bench.real(name))
     pick = torch_generator(cfg.seed, name, "real batches")  # which real images each d-step sees
     reference = stream_seed(cfg.seed, name, "reference strokes")  # FID's held-out strokes, when fewer
@@ -191,7 +194,7 @@ def train_stroke_type(cfg, bench: StrokeBench, name: str, make_learner, bar=None
     written = {s: staged[it, chosen["generator"], chosen["temperature"]] for s, it in at.items()}
     return {"name": name, "epochs": epochs, "history": hist, "checkpoints": checks, "stage_at": at,
             "stages": written, "final": written["final"], "chosen": chosen, "kept": select.kept, "reference": reference,
-            "seconds": time.time() - t0}
+            "imitation": imitation, "seconds": time.time() - t0}
 
 
 def train_types(cfg, train_one, desc: str, close) -> list[dict]:

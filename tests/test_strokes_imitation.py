@@ -1,0 +1,142 @@
+"""Behaviour cloning before Algorithm 1 (``imitation``, ours): both learners fit demonstrations
+by maximum likelihood under their own policies, and the studies' paper mode leaves it off."""
+import numpy as np
+import pytest
+import torch
+
+from hitl.strokes.gan import GanHyper, StrokeGAN, nearest_trajectory
+from hitl.strokes.lstm import LstmHyper, StrokeLSTMGAN
+from sim.config import ConfigError
+from sim.strokes.loop_camera import LoopCamera
+from studies.strokes.gan import StrokesGanConfig
+from studies.strokes.lstm import StrokesLstmConfig
+from studies.strokes.training import make_robot
+
+# one hook-like stroke, five points (x, y, pressure) in paper units, inside the 4..24 frame
+STROKE = np.array([[5.0, 8.0, 2.5], [10.0, 8.5, 2.2], [16.0, 9.0, 2.0], [21.0, 10.0, 2.4], [18.0, 15.0, 0.8]],
+                  np.float32)
+
+
+def _lstm(**hp):
+    torch.set_num_threads(1)
+    robot = make_robot("fast")
+    return StrokeLSTMGAN(robot, np.zeros((28, 28), np.float32), 5, LstmHyper(**hp), seed=0), robot
+
+
+def test_lstm_teacher_forcing_sees_the_demonstration_written_so_far():
+    learner, robot = _lstm()
+    demos = np.stack([STROKE, STROKE + [1.0, 2.0, 0.0]])
+    points, inputs = learner.demonstration_data(demos)
+    assert inputs.shape == (2, 5, 1, 28, 28) and not inputs[:, 0].any()  # p_0 blank
+    for i in range(1, 5):
+        np.testing.assert_array_equal(inputs[:, i].numpy(), LoopCamera()(robot(demos[:, :i]).tip_paths))
+    np.testing.assert_array_equal(points.numpy(), demos)
+
+
+def test_lstm_cloned_from_one_stroke_writes_that_stroke():
+    learner, _ = _lstm(ema=0.9)
+    demos = np.repeat(STROKE[None], 64, 0)
+    before = learner.rollout(16, deterministic=True).points
+    info = learner.imitate(demos, steps=400, lr=3e-3)
+    after = learner.rollout(16, deterministic=True).points
+    assert info["steps"] == 400 and info["loss_last"] < info["loss_first"]
+    assert np.abs(before - STROKE).max() > 3.0  # the untrained LSTM writes something else
+    assert np.abs(after - STROKE).max() < 1.0  # the means: within a paper unit of every point
+    for a, b in zip(learner.G_ema.state_dict().values(), learner.G.state_dict().values()):
+        torch.testing.assert_close(a, b)  # the moving average starts at the cloned G
+
+
+def test_gan_cloned_from_one_stroke_takes_its_pixels_and_widths_as_modes():
+    torch.set_num_threads(1)
+    learner = StrokeGAN(make_robot("fast"), GanHyper(), seed=0)
+    demos = np.repeat(STROKE[None], 64, 0)
+    learner.imitate(demos, steps=150, lr=3e-3)
+    mode = learner.sample(8, temperature=0.0).trajectory
+    np.testing.assert_array_equal(mode, np.repeat(nearest_trajectory(STROKE, 20)[None], 8, 0))
+
+
+@pytest.mark.parametrize("make", [lambda: _lstm()[0], lambda: StrokeGAN(make_robot("fast"), GanHyper(), seed=0)])
+def test_demonstrations_of_the_wrong_shape_are_refused_before_any_step(make):
+    learner = make()
+    w = [p.detach().clone() for p in learner.G.parameters()]
+    with pytest.raises(ValueError, match="points"):
+        learner.imitate(np.zeros((4, 3, 3), np.float32), steps=5)
+    with pytest.raises(ValueError, match=r"\[N, points, 3\]"):
+        learner.imitate(np.zeros((4, 5), np.float32), steps=5)
+    assert all(torch.equal(a, b) for a, b in zip(w, learner.G.parameters()))
+
+
+@pytest.mark.parametrize("cls", [StrokesLstmConfig, StrokesGanConfig])
+def test_the_papers_algorithm_turns_imitation_off_and_bad_settings_are_named(cls):
+    assert cls(imitation=500, paper=True, progress=False).imitation == 0
+    with pytest.raises(ConfigError, match="imitation"):
+        cls(imitation=-1, progress=False)
+    with pytest.raises(ConfigError, match="imitation_lr"):
+        cls(imitation=10, imitation_lr=0.0, progress=False)
+
+
+def test_demonstrations_come_from_the_training_split_only():
+    from sim.strokes.dataset import resampled_tip_paths
+    from studies.strokes.bench import prepare
+
+    bench = prepare(per_type=400, seed=0, judge_seed=202, judge_epochs=8)
+    name = "right_falling"
+    demos = bench.demonstrations(name, 5)
+    train = bench.train.of(name)
+    np.testing.assert_array_equal(demos, resampled_tip_paths(train.centrelines, train.pressures, 5))
+    for part in (bench.validation.of(name), bench.test.of(name)):
+        other = resampled_tip_paths(part.centrelines, part.pressures, 5)
+        nearest = np.abs(demos[:, None] - other[None]).max((2, 3)).min(0)  # each strokes's nearest demonstration
+        assert (nearest > 0).all()  # no validation or held-out stroke is among them
+
+
+def test_imitation_weight_pulls_every_g_step_towards_the_demonstrations():
+    """With D's reward the same for every stroke (zero weights: the normalised advantage is 0),
+    REINFORCE moves nothing and the g-steps are the demonstrations' likelihood alone."""
+    learner, _ = _lstm(imitation_weight=1.0, lr_g=3e-3)
+    with pytest.raises(RuntimeError, match="imitate"):
+        learner.g_step()  # no demonstrations yet
+    for p in learner.D.parameters():
+        torch.nn.init.zeros_(p)
+    learner.imitate(np.repeat(STROKE[None], 64, 0), steps=0)
+    for _ in range(300):
+        learner.g_step()
+    assert np.abs(learner.rollout(16, deterministic=True).points - STROKE).max() < 1.0
+    plain, _ = _lstm(lr_g=3e-3)  # the same steps without the term leave G where it was
+    for p in plain.D.parameters():
+        torch.nn.init.zeros_(p)
+    before = plain.rollout(16, deterministic=True, gen=torch.Generator().manual_seed(1)).points
+    for _ in range(20):
+        plain.g_step()
+    np.testing.assert_allclose(plain.rollout(16, deterministic=True, gen=torch.Generator().manual_seed(1)).points,
+                               before, atol=1e-4)
+
+
+def _two_strokes():
+    other = STROKE.copy()
+    other[:, 1] = 28 - other[:, 1]  # the same stroke mirrored top to bottom
+    return other, np.concatenate([np.repeat(STROKE[None], 32, 0), np.repeat(other[None], 32, 0)])
+
+
+def test_best_of_many_lets_the_lstms_noise_choose_between_two_demonstrated_strokes():
+    """Plain maximum likelihood of two strokes writes their average (the noise c_0 is ignored);
+    with the best of 8 noise draws c_0 chooses one of them, and both get written."""
+    other, demos = _two_strokes()
+    share = {}
+    for m in (1, 8):
+        learner, _ = _lstm(imitation_samples=m)
+        learner.imitate(demos, steps=400, lr=3e-3)
+        p = learner.rollout(200, deterministic=True, gen=torch.Generator().manual_seed(5)).points
+        share[m] = [(np.abs(p - s).max((1, 2)) < 1.0).mean() for s in (STROKE, other)]
+    assert max(share[1]) == 0.0  # every stroke an average, neither demonstration
+    assert min(share[8]) > 0.25 and sum(share[8]) > 0.7
+
+
+def test_best_of_many_gives_the_gan_whole_strokes_not_mixtures_of_points():
+    other, demos = _two_strokes()
+    torch.set_num_threads(1)
+    learner = StrokeGAN(make_robot("fast"), GanHyper(imitation_samples=8), seed=0)
+    learner.imitate(demos, steps=300, lr=3e-3)
+    s = learner.sample(200, temperature=0.0, gen=torch.Generator().manual_seed(5)).trajectory
+    share = [(s == nearest_trajectory(t, 20)).all((1, 2)).mean() for t in (STROKE, other)]
+    assert min(share) > 0.4 and sum(share) > 0.9  # G's points are independent given z: z picks the stroke
