@@ -136,7 +136,8 @@ def test_config_file_and_command_line_override_defaults(tmp_path):
 
 def test_same_seed_same_numbers(bench):
     kw = dict(types="right_falling", epochs=6, checkpoints=2, n_eval=40, progress=False, minibatch_kernels=4,
-              diversity=0.5, direction=0.5, ema=0.9, select="validation")  # every lever on
+              diversity=0.5, direction=0.5, ema=0.9, select="validation", imitation=30,
+              imitation_weight=0.1)  # every lever on
     cfg = study.StrokesGanConfig(**kw)
     a = study.train_type(cfg, bench, "right_falling", _write())
     b = study.train_type(cfg, bench, "right_falling", _write())
@@ -153,7 +154,7 @@ def test_same_seed_same_numbers(bench):
 def test_training_writes_strokes_of_the_target_type_and_fid_falls(bench, name):
     """Reduced Algorithm 1 (250 epochs at a higher learning rate than the study's default)."""
     cfg = study.StrokesGanConfig(types=name, epochs=250, lr_g=1e-3, checkpoints=2, n_eval=100, progress=False,
-                                 ema=0.0)  # G itself, no moving average
+                                 ema=0.0, imitation=0)  # G itself, no moving average, learning from scratch
     r = study.train_type(cfg, bench, name, _write())
     first, last = r["checkpoints"][0], r["checkpoints"][-1]
     assert first["iteration"] == 0 and last["iteration"] == 250 and last["generator"] == "G"
@@ -168,7 +169,7 @@ def test_training_writes_strokes_of_the_target_type_and_fid_falls(bench, name):
 def test_study_runs_end_to_end_and_writes_its_report(bench, tmp_path, monkeypatch):
     monkeypatch.setattr(strokes_cli, "prepare", lambda *a, **k: bench)  # start_study reuses the bench
     cfg = study.StrokesGanConfig(types="horizontal,right_falling", epochs=8, checkpoints=2, n_eval=30,
-                                 out=str(tmp_path), progress=False, ema=0.9, select="validation")
+                                 out=str(tmp_path), progress=False, ema=0.9, select="validation", imitation=20)
     f = study.run_study(cfg)
     for name in ("report.md", "summary.csv", "checkpoints.csv", "history.csv", "stages.png", "discriminator.png",
                  "final_samples.png", "fid.png", "findings.json", "config.json"):
@@ -177,7 +178,8 @@ def test_study_runs_end_to_end_and_writes_its_report(bench, tmp_path, monkeypatc
     found = json.loads((tmp_path / "findings.json").read_text())
     s = found["summary"][0]
     assert s["epochs"] == 8 and s["chosen_generator"] in ("G", "EMA") and 0 <= s["chosen_epoch"] <= 8
-    for key in ("variety", "distinct_of_64", "thickness_ratio", "thickness_r", "direction", "entropy_given_z"):
+    for key in ("variety", "distinct_of_64", "thickness_ratio", "thickness_r", "direction", "entropy_given_z",
+                "fid_start", "imitation_loss_first", "imitation_loss_last"):
         assert key in s, key
     assert set(found["goals"]["horizontal"]) == {"fid_over_floor", "variety", "thickness"}
     assert {"G_last", "EMA_best_val", "kept"} <= set(found["selection"][0])

@@ -145,7 +145,7 @@ def test_bad_stroke_type_names_list_the_valid_ones():
 def test_same_seed_same_numbers(bench):
     cfg = study.StrokesLstmConfig(types="horizontal", epochs=5, checkpoints=2, n_eval=40, progress=False,
                                   minibatch_kernels=4, diversity=0.5, direction=0.5, ema=0.9, step_noise=4,
-                                  select="validation")  # every lever on
+                                  select="validation", imitation=30, imitation_weight=0.1)  # every lever on
     robot = make_robot("fast")
     a = study.train_type(cfg, bench, "horizontal", robot)
     b = study.train_type(cfg, bench, "horizontal", robot)
@@ -162,7 +162,7 @@ def test_training_writes_strokes_of_the_target_type_and_fid_falls(bench, name, k
     paper's loops, G sampled as trained)."""
     cfg = study.StrokesLstmConfig(types=name, epochs=200, lr_g=1e-3, lr_d=2e-4, checkpoints=2, n_eval=100,
                                   progress=False, ema=0.0, loops=study.PAPER_LOOPS,
-                                  temperatures="1")  # G itself, no moving average
+                                  temperatures="1", imitation=0)  # G itself, no moving average, from scratch
     assert cfg.loop_map[name] == k
     r = study.train_type(cfg, bench, name, make_robot("fast"))
     first, last = r["checkpoints"][0], r["checkpoints"][-1]
@@ -190,7 +190,7 @@ def test_the_3dof_arm_writes_in_the_loop(bench):
 def test_study_runs_end_to_end_and_writes_its_report(bench, tmp_path, monkeypatch):
     monkeypatch.setattr(strokes_cli, "prepare", lambda *a, **k: bench)  # start_study reuses the bench
     cfg = study.StrokesLstmConfig(types="short_left_falling,long_left_falling", epochs=6, checkpoints=2, n_eval=30,
-                                  out=str(tmp_path), progress=False, loops=study.PAPER_LOOPS)
+                                  out=str(tmp_path), progress=False, loops=study.PAPER_LOOPS, imitation=20)
     f = study.run_study(cfg)
     for name in ("report.md", "summary.csv", "checkpoints.csv", "history.csv", "loops.png", "stages.png",
                  "discriminator.png", "final_samples.png", "fid.png", "findings.json"):

@@ -9,7 +9,10 @@ policy-gradient update of eqs. 7-10) and one d-step (as many fresh written strok
 eq. 6), in the loop both strokes studies share (``studies.strokes.training``).  The real
 strokes are KanjiVG's, drawn with the project's brush (``sim.strokes``).  ``--temperatures 1,0.7,0.5``
 lets model selection also pick the softmaxes' sampling temperature (measured on three seeds: no
-gain that holds, so the default samples as trained, as the paper does).
+gain that holds, so the default samples as trained, as the paper does).  Before Algorithm 1, G is
+cloned from the training strokes (``--imitation 1000 --imitation_samples 4``, ours, measured: the
+geometric-mean FID over the floor 8.0-9.7 against 11.1-19.1 without, README; ``--imitation 0`` is
+the paper's random start).
 
 Scale: the paper trains 5,000 to 18,000 epochs per stroke type (section III-B), 64,500 in all;
 the default here is a tenth of each but at least 800 (``epoch_scale = 0.1``, ``min_epochs =
@@ -18,7 +21,7 @@ the default here is a tenth of each but at least 800 (``epoch_scale = 0.1``, ``m
 
 Report (``out/``): ``report.md``; ``summary.csv`` (per type, for the generator kept by model
 selection on the validation split: its epoch and kind, FID against held-out real strokes with
-the untrained and the last epoch's beside it, the real-vs-real floor, KID, judge accuracy,
+the start's (untrained, or cloned) and the last epoch's beside it, the real-vs-real floor, KID, judge accuracy,
 variety, distinct images of 64, thickness along the stroke, point order, G's entropy given z);
 ``checkpoints.csv`` (every checkpoint, G and its moving average: validation and held-out
 scores); ``history.csv`` (D's loss and outputs per epoch); ``findings.json`` (the summary, issue
@@ -72,6 +75,8 @@ class StrokesGanConfig(StrokeStudyConfig):
     lr_d: float = 2e-4
     entropy_bonus: float = 0.0  # weight of G's softmax entropy given z in the loss (the RL entropy bonus)
     d_arch: str = "mlp"  # D: "mlp" (784-128-1, section II-B) or "cnn" (paper 002's convolutional D; ours)
+    imitation: int = 1000  # behaviour cloning steps before Algorithm 1 (measured, README; 0 = paper)
+    imitation_samples: int = 4  # best of 4 noise draws per demonstration (measured; 1 = plain maximum likelihood)
     epochs: int = 0  # per stroke type; 0 = the paper's epochs (section III-B) x epoch_scale,
     epoch_scale: float = 0.1  # but at least min_epochs
     min_epochs: int = 800

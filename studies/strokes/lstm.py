@@ -17,18 +17,21 @@ curving ones as complex); the default is 5 for every type (ours, measured: two p
 straight segment, which no real short left-falling or right-falling stroke is), ``--loops``
 changes it and ``--paper true`` restores the paper's.  Model selection also picks the sampling
 temperature (``--temperatures``, default 1, 0.5, 0.25: the Gaussian's spread at 1, half, a quarter).
+Before Algorithm 1 the LSTM is cloned from the training strokes (``--imitation 1500
+--imitation_samples 8``, ours, measured: the geometric-mean FID over the floor 3.6-4.6 against
+7.3-9.0 without, README; ``--imitation 0`` is the paper's random start).
 
 The robot is the fast writer, or with ``--writer arm`` paper 002's 3-DOF arm in pybullet
 (closed-form inverse kinematics, eqs. 5-8, ``sim.kinematics``), which writes every loop's
 segment in the physics simulation (about 20x slower than the fast writer; use fewer epochs).
 
 Scale: paper 002 does not give its number of epochs (paper 001, its predecessor, trains 5,000 to
-18,000 per type); the default, 900 epochs per type at batch 64, runs in about five minutes on two CPU
-cores.
+18,000 per type); the default, 900 epochs per type at batch 64 after 1,500 cloning steps, runs in about ten minutes
+on two CPU cores.
 
 Report (``out/``): ``report.md``; ``summary.csv`` (per type, for the generator kept by model
 selection on the validation split: its epoch and kind, FID against held-out real strokes with
-the untrained and the last epoch's beside it, the real-vs-real floor, KID, judge accuracy,
+the start's (untrained, or cloned) and the last epoch's beside it, the real-vs-real floor, KID, judge accuracy,
 variety, distinct images of 64, thickness along the stroke, the fraction written in KanjiVG's
 point order); ``checkpoints.csv``; ``history.csv``; ``findings.json`` (with issue 20's goals per
 type, what selection gains, wall and CPU time); figures ``loops.png`` (Fig. 6: the image after
@@ -99,6 +102,8 @@ class StrokesLstmConfig(StrokeStudyConfig):
     step_noise: int = 0  # noise numbers appended to the LSTM's input at every loop; 0 = the paper (c_0 only)
     direction: float = 1.0  # the start reward's weight (measured: every type in KanjiVG's order; 0 = paper)
     diversity: float = 0.5  # the entropy reward's weight (measured: variety >= 0.7 for every type; 0 = paper)
+    imitation: int = 1500  # behaviour cloning steps before Algorithm 1 (measured, README; 0 = paper)
+    imitation_samples: int = 8  # best of 8 noise draws per demonstration (measured; 1 = plain maximum likelihood)
     lr_g: float = 3e-4
     lr_d: float = 1e-4
     epochs: int = 900  # per stroke type (measured: 600 -> 900 lowers FID on every seed tried, README)
