@@ -136,7 +136,7 @@ def test_best_of_many_gives_the_gan_whole_strokes_not_mixtures_of_points():
     other, demos = _two_strokes()
     torch.set_num_threads(1)
     learner = StrokeGAN(make_robot("fast"), GanHyper(imitation_samples=8), seed=0)
-    learner.imitate(demos, steps=300, lr=3e-3)
+    learner.imitate(demos, steps=120, lr=3e-3)
     s = learner.sample(200, temperature=0.0, gen=torch.Generator().manual_seed(5)).trajectory
     share = [(s == nearest_trajectory(t, 20)).all((1, 2)).mean() for t in (STROKE, other)]
     assert min(share) > 0.4 and sum(share) > 0.9  # G's points are independent given z: z picks the stroke
