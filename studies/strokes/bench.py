@@ -138,8 +138,7 @@ class StrokeBench:
         What a learner of ``points`` straight segments scores if it copied real strokes: how much
         of the gap to :meth:`real_floor` its actions alone leave (equal arc length is a copy, not
         the best one: points placed on a stroke's corners can do better)."""
-        train = self.train.of(name)
-        paths = resampled_tip_paths(train.centrelines[:n], train.pressures[:n], points)
+        paths = self.demonstrations(name, points)[:n]
         if nearest is not None:
             paths = nearest(paths)
         images = np.asarray(FastWriter(n_points=points).write(paths).images)
