@@ -140,3 +140,50 @@ def test_best_of_many_gives_the_gan_whole_strokes_not_mixtures_of_points():
     s = learner.sample(200, temperature=0.0, gen=torch.Generator().manual_seed(5)).trajectory
     share = [(s == nearest_trajectory(t, 20)).all((1, 2)).mean() for t in (STROKE, other)]
     assert min(share) > 0.4 and sum(share) > 0.9  # G's points are independent given z: z picks the stroke
+
+
+@pytest.mark.parametrize("make", [lambda: _lstm(imitation_samples=6)[0],
+                                  lambda: StrokeGAN(make_robot("fast"), GanHyper(imitation_samples=6), seed=0)])
+def test_best_of_many_taken_again_on_the_best_draw_equals_the_full_graph(make, monkeypatch):
+    """Picking the best draw without a graph and taking its likelihood again gives the loss and
+    the gradient of the max over every draw's graph (the max's gradient is the best draw's)."""
+    demos = np.stack([STROKE, STROKE + [1.0, 2.0, 0.0], STROKE - [2.0, 1.0, 0.0]])
+    results = []
+    for reselect in (True, False):
+        learner = make()
+        monkeypatch.setattr(type(learner), "reselectable", property(lambda self: reselect))
+        monkeypatch.setattr(type(learner), "select_in_bfloat16", False)
+        data = learner.demonstration_data(demos)
+        learner.G.zero_grad()
+        loss = learner.imitation_loss(data, torch.tensor([0, 1, 2, 1]))
+        loss.backward()
+        results.append((loss.detach(), [p.grad.clone() for p in learner.G.parameters()]))
+    (l_fast, g_fast), (l_full, g_full) = results
+    torch.testing.assert_close(l_fast, l_full, rtol=1e-5, atol=1e-5)
+    assert any(g.abs().sum() > 0 for g in g_fast)
+    for a, b in zip(g_fast, g_full):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6)
+
+
+def test_the_lstm_with_step_noise_keeps_every_draws_graph():
+    assert _lstm()[0].reselectable and not _lstm(step_noise=2)[0].reselectable
+
+
+def test_the_gans_bfloat16_search_picks_the_float32_best_draws():
+    """Where the CPU does bfloat16, the GAN searches its draws in it: on a cloned G (near ties
+    matter most once the draws' likelihoods are close) it picks the draws float32 picks."""
+    if not StrokeGAN.select_in_bfloat16:
+        pytest.skip("no native bfloat16 on this CPU: the search runs in float32")
+    torch.set_num_threads(1)
+    learner = StrokeGAN(make_robot("fast"), GanHyper(imitation_samples=16), seed=0)
+    rng = np.random.default_rng(0)
+    demos = STROKE[None] + rng.normal(0, [1.5, 1.5, 0.3], (64, 5, 3)).astype(np.float32)
+    learner.imitate(demos, steps=60, lr=3e-3)
+    data = learner.demonstration_data(demos)
+    noise = learner.noise(16 * 64)
+    picks = []
+    for bf in (False, True):
+        with torch.no_grad(), torch.autocast("cpu", torch.bfloat16, enabled=bf):
+            picks.append(learner.demonstration_log_prob(data, torch.arange(64).repeat(16), noise)
+                         .float().view(16, 64).argmax(0))
+    assert (picks[0] == picks[1]).float().mean() >= 0.95

@@ -60,6 +60,16 @@ from sim.seeding import torch_generator
 from sim.strokes.dataset import normalise_centreline
 from sim.trajectory import clip_to_bounds
 
+def _native_bfloat16() -> bool:
+    """Whether this CPU does bfloat16 matrix products natively (oneDNN's check: AVX-512 BF16 or AMX)."""
+    try:
+        return bool(torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):  # a torch build without the check: stay in float32
+        return False
+
+
+NATIVE_BFLOAT16 = _native_bfloat16()
+
 BASELINES = ("none", "mean", "normalised")
 
 
@@ -232,8 +242,29 @@ class AdversarialLearner:
         form of implicit maximum likelihood, Li and Malik 2018, under which the noise comes to
         choose the stroke's shape and its variety comes from the noise as the papers intend)."""
         m, n = self.hp.imitation_samples, len(idx)
-        logp = self.demonstration_log_prob(data, idx.repeat(m), self.noise(n * m)).view(m, n)
-        return -logp.amax(0).mean()
+        noise = self.noise(n * m)
+        if m == 1 or not self.reselectable:
+            logp = self.demonstration_log_prob(data, idx.repeat(m), noise).view(m, n)
+            return -logp.amax(0).mean()
+        # the max's gradient flows through the best draw alone: pick it without a graph, then
+        # take the likelihood (and its gradient) of that draw only (the same loss, a graph
+        # M times smaller, so M can grow at little cost)
+        with torch.no_grad(), torch.autocast("cpu", torch.bfloat16, enabled=self.select_in_bfloat16):
+            best = self.demonstration_log_prob(data, idx.repeat(m), noise).float().view(m, n).argmax(0)
+        chosen = noise.view(m, n, -1)[best, torch.arange(n)]
+        return -self.demonstration_log_prob(data, idx, chosen).mean()
+
+    # where the CPU does bfloat16 natively (AMX / AVX-512 BF16), the search for the best draw
+    # runs its matrix products in it (the GAN's M x batch rows 2.7x faster than in float32 on
+    # the Xeon of DESIGN.md); the likelihood that is descended is float32 everywhere.  A near
+    # tie may pick another draw than float32 would (in tests/test_strokes_imitation.py none did).
+    select_in_bfloat16: bool = NATIVE_BFLOAT16
+
+    @property
+    def reselectable(self) -> bool:
+        """Whether :meth:`demonstration_log_prob` is a function of its noise alone (no random
+        numbers of its own), so that the best draw's likelihood can be taken again."""
+        return True
 
     # ---------------------------------------------------------------- shared
 

@@ -233,6 +233,14 @@ class StrokeLSTMGAN(AdversarialLearner):
             logp = logp + gaussian_log_prob(points[:, i], mean, self.std)
         return logp
 
+    select_in_bfloat16 = False  # its M x batch rows are cheap (hidden 60); its search stays float32
+
+    @property
+    def reselectable(self) -> bool:
+        """Step noise is drawn inside :meth:`demonstration_log_prob`: with it, best of many keeps
+        every draw's graph (its likelihood cannot be taken again with the same step noise)."""
+        return not self.hp.step_noise
+
     def g_step(self) -> dict:
         """One g-step: a batch of closed-loop rollouts, rewards D(G(p_0, h_0, c_0)), eq. 15 update."""
         r = self.rollout(self.hp.batch, grad=True)
