@@ -187,6 +187,42 @@ def test_study_runs_end_to_end_and_writes_its_report(bench, tmp_path, monkeypatc
     assert "KanjiVG" in (tmp_path / "report.md").read_text()
 
 
+def test_d_pretrain_teaches_d_the_cloned_strokes_before_the_first_g_step(bench):
+    """SeqGAN's pre-training of D: after 60 d-steps on the cloned G's strokes, D's first epoch
+    already tells real strokes from written ones; without them it starts at chance."""
+    gaps = {}
+    for d_pretrain in (0, 60):
+        cfg = study.StrokesGanConfig(types="right_falling", epochs=1, checkpoints=1, n_eval=30, progress=False,
+                                     imitation=30, imitation_samples=4, d_pretrain=d_pretrain)
+        h = study.train_type(cfg, bench, "right_falling", _write())["history"]
+        gaps[d_pretrain] = h["d_real"][0] - h["d_fake"][0]
+    assert abs(gaps[0]) < 0.05 and gaps[60] > 0.2, gaps
+    assert study.StrokesGanConfig(paper=True, d_pretrain=100).d_pretrain == 0
+    with pytest.raises(study.ConfigError, match="d_pretrain"):
+        study.StrokesGanConfig(d_pretrain=-1)
+
+
+def test_two_worker_processes_give_the_numbers_of_one(bench, tmp_path, monkeypatch):
+    """The types trained in two spawned processes (the default) equal one process's, and their
+    CPU time is counted."""
+    monkeypatch.setattr(strokes_cli, "prepare", lambda *a, **k: bench)
+    found = []
+    for workers in (1, 2):
+        cfg = study.StrokesGanConfig(types="horizontal,right_falling,short_left_falling", epochs=6, checkpoints=2,
+                                     n_eval=30, out=str(tmp_path / f"w{workers}"), progress=workers == 2,
+                                     imitation=10, imitation_samples=4, workers=workers)
+        found.append(study.run_study(cfg))
+    one, two = found
+    assert [s["stroke_type"] for s in two["summary"]] == ["horizontal", "right_falling", "short_left_falling"]
+    drop = ("seconds",)
+    assert [{k: v for k, v in s.items() if k not in drop} for s in one["summary"]] == \
+        [{k: v for k, v in s.items() if k not in drop} for s in two["summary"]]
+    assert (tmp_path / "w1" / "checkpoints.csv").read_text() == (tmp_path / "w2" / "checkpoints.csv").read_text()
+    assert two["cpu_seconds"] > 0.9 * one["cpu_seconds"]  # the workers' CPU time counts (the same training)
+    with pytest.raises(study.ConfigError, match="workers"):
+        study.StrokesGanConfig(workers=0)
+
+
 def test_the_convolutional_discriminator_is_an_option_and_the_paper_keeps_the_mlp():
     from hitl.strokes.lstm import CnnDiscriminator
     gan = StrokeGAN(FastWriter(n_points=5).write, GanHyper(d_arch="cnn"), seed=0)

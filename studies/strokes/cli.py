@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import resource
 import time
 from pathlib import Path
 
@@ -28,14 +29,111 @@ def start_study(cfg) -> StrokeBench:
 
 def run_stroke_study(cfg, desc: str, make_robot, train_type, report) -> dict:
     """A whole study: set up (:func:`start_study`), ``make_robot(cfg)``, ``train_type(cfg, bench,
-    name, robot, bar)`` for every stroke type (the robot closed at the end, whatever happens),
-    then ``report(cfg, bench, results, wall_seconds, cpu_seconds)`` (this process's CPU time, all
-    threads), whose findings are returned."""
-    t0, c0 = time.time(), time.process_time()
+    name, robot, bar)`` for every stroke type (the robot closed at the end, whatever happens), in
+    this process or, with ``cfg.workers > 1``, in that many spawned processes
+    (:func:`train_types_in_workers`: the same numbers), then ``report(cfg, bench, results,
+    wall_seconds, cpu_seconds)`` (the CPU time of this process and its workers, all threads),
+    whose findings are returned."""
+    t0, c0 = time.time(), cpu_seconds()
     bench = start_study(cfg)
-    robot = make_robot(cfg)
-    results = train_types(cfg, lambda name, bar: train_type(cfg, bench, name, robot, bar), desc, robot.close)
-    return report(cfg, bench, results, time.time() - t0, time.process_time() - c0)
+    if cfg.workers > 1 and len(cfg.type_list) > 1:
+        results = train_types_in_workers(cfg, bench, make_robot, train_type, desc)
+    else:
+        robot = make_robot(cfg)
+        results = train_types(cfg, lambda name, bar: train_type(cfg, bench, name, robot, bar), desc, robot.close)
+    return report(cfg, bench, results, time.time() - t0, cpu_seconds() - c0)
+
+
+def cpu_seconds() -> float:
+    """CPU time of this process (all threads) and of its finished child processes."""
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return time.process_time() + children.ru_utime + children.ru_stime
+
+
+# ---------------------------------------------------------------- the types in worker processes
+#
+# Every random stream of a type is sim.seeding.stream_seed's of (seed, type, role), so a type
+# trains to the same numbers in any process, alone or beside the others (tests/test_strokes_gan.py
+# compares a study in one process and in two).  Each worker gets the bench once (pickled), builds
+# its own robot and sets the study's thread count; the types go out longest first (their epochs),
+# and the results come back in the study's order.
+
+_WORKER: dict = {}
+
+
+def _start_worker(cfg, bench, make_robot, train_type, ticks) -> None:
+    import torch
+
+    torch.set_num_threads(cfg.threads)
+    _WORKER.update(cfg=cfg, bench=bench, robot=make_robot(cfg), train_type=train_type, ticks=ticks)
+
+
+class _Ticks:
+    """A worker's stand-in for the progress bar: epochs sent to the main process in tens."""
+
+    def __init__(self, queue, every: int = 10):
+        self.queue, self.every, self.n = queue, every, 0
+
+    def update(self, n: int = 1) -> None:
+        self.n += n
+        if self.n >= self.every:
+            self.flush()
+
+    def flush(self) -> None:
+        if self.n:
+            self.queue.put(self.n)
+            self.n = 0
+
+
+def _train_in_worker(name: str) -> dict:
+    w = _WORKER
+    ticks = _Ticks(w["ticks"]) if w["ticks"] is not None else None
+    try:
+        return w["train_type"](w["cfg"], w["bench"], name, w["robot"], ticks)
+    finally:
+        if ticks is not None:
+            ticks.flush()
+
+
+def train_types_in_workers(cfg, bench, make_robot, train_type, desc: str) -> list[dict]:
+    """``train_type`` for every stroke type of ``cfg`` in ``cfg.workers`` spawned processes
+    (``train_type`` and ``make_robot`` must be module-level functions), under one progress bar
+    in this process; the results in ``cfg.type_list``'s order."""
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from multiprocessing import get_context
+    from queue import Empty
+
+    ctx = get_context("spawn")
+    names = list(cfg.type_list)
+    ticks = ctx.Queue() if cfg.progress else None
+    bar = None
+    if cfg.progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=sum(cfg.epochs_for(n) for n in names), desc=desc, unit="epoch")
+    try:
+        with ProcessPoolExecutor(min(cfg.workers, len(names)), mp_context=ctx, initializer=_start_worker,
+                                 initargs=(cfg, bench, make_robot, train_type, ticks)) as pool:
+            longest_first = sorted(names, key=lambda n: -cfg.epochs_for(n))
+            futures = {pool.submit(_train_in_worker, n): n for n in longest_first}
+            pending = set(futures)
+            while pending:
+                done, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
+                for f in done:
+                    if f.exception() is not None:  # a worker's error ends the study: nothing more starts
+                        for p in pending:
+                            p.cancel()
+                        raise f.exception()
+                while bar is not None:
+                    try:
+                        bar.update(ticks.get_nowait())
+                    except Empty:
+                        break
+            by_name = {futures[f]: f.result() for f in futures}
+    finally:
+        if bar is not None:
+            bar.close()
+    return [by_name[n] for n in names]
 
 
 def type_line(s: dict, middle: str = "", tail: str = "") -> str:

@@ -47,6 +47,7 @@ class StrokeStudyConfig:
     imitation_lr: float = 1e-3  # its Adam learning rate
     imitation_weight: float = 0.0  # the demonstrations' likelihood kept in every g-step's loss; 0 = REINFORCE only
     imitation_samples: int = 1  # noise draws per demonstration, the best counts (best of many); 1 = plain MLE
+    d_pretrain: int = 0  # d-steps on the (cloned) G's strokes before Algorithm 1 (SeqGAN's pre-training of D); 0 = none
     select: str = "validation"  # which generator is kept: "validation" (lowest validation FID) or "final"
     select_variety: float = 0.7  # ... among those at least this varied on the validation split (0: FID alone)
     temperatures: str = "1"  # sampling temperatures selection may pick, comma-separated; "1" = the policy as trained
@@ -57,7 +58,8 @@ class StrokeStudyConfig:
     data_seed: int = 0  # which KanjiVG strokes, their split and the judge: fixed across learner seeds
     judge_seed: int = 202  # the stroke-type classifier (FID features), never the discriminator
     seed: int = 0
-    threads: int = 1
+    threads: int = 1  # torch threads of each process
+    workers: int = 2  # processes training the stroke types at once (does not change the numbers)
     progress: bool = True
 
     paper: bool = False  # the papers' algorithm: every lever of ours off (overrides the settings above)
@@ -66,7 +68,7 @@ class StrokeStudyConfig:
     # what ``paper`` sets (a study may add to it)
     PAPER: ClassVar[dict] = {"baseline": "none", "minibatch_kernels": 0, "diversity": 0.0, "direction": 0.0,
                              "ema": 0.0, "select": "final", "temperatures": "1", "imitation": 0,
-                             "imitation_weight": 0.0}
+                             "imitation_weight": 0.0, "d_pretrain": 0}
 
     def __post_init__(self):
         if self.paper:
@@ -88,9 +90,11 @@ class StrokeStudyConfig:
         self.temperature_list = parse_temperatures(self.temperatures)
         if self.writer not in WRITERS:
             raise ConfigError(f"writer must be one of {', '.join(WRITERS)}; got {self.writer!r}")
+        if self.d_pretrain < 0:
+            raise ConfigError(f"d_pretrain must be >= 0 (d-steps before Algorithm 1); got {self.d_pretrain}")
         if self.imitation < 0 or not self.imitation_lr > 0:
             raise ConfigError(f"imitation must be >= 0 and imitation_lr > 0; got {self.imitation}, {self.imitation_lr}")
-        self.check_positive("N", "g_steps", "d_steps", "per_type", "checkpoints", "threads")
+        self.check_positive("N", "g_steps", "d_steps", "per_type", "checkpoints", "threads", "workers")
 
     def check_positive(self, *names: str) -> None:
         for name in names:

@@ -58,7 +58,9 @@ COLUMNS = (
 def lever_line(cfg) -> str:
     """The report's line on the levers of ours and the model selection."""
     return (f"Levers (0 = the paper): minibatch discrimination kernels {cfg.minibatch_kernels}, entropy reward "
-            f"{cfg.diversity:g}, start reward {cfg.direction:g}, EMA decay {cfg.ema:g}; baseline `{cfg.baseline}`; "
+            f"{cfg.diversity:g}, start reward {cfg.direction:g}, EMA decay {cfg.ema:g}; behaviour cloning "
+            f"{cfg.imitation} steps (best of {cfg.imitation_samples}, weight in every g-step {cfg.imitation_weight:g}), "
+            f"D pre-trained {cfg.d_pretrain} d-steps; baseline `{cfg.baseline}`; "
             f"kept generator: `select = {cfg.select}` (`select_variety = {cfg.select_variety:g}`, sampling "
             f"temperatures {', '.join(f'{t:g}' for t in cfg.temperature_list)}).")
 

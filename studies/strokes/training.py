@@ -153,6 +153,10 @@ def train_stroke_type(cfg, bench: StrokeBench, name: str, make_learner, bar=None
         imitation = learner.imitate(bench.demonstrations(name, learner.n_points), cfg.imitation, cfg.imitation_lr)
     real = torch.as_tensor(bench.real(name))
     pick = torch_generator(cfg.seed, name, "real batches")  # which real images each d-step sees
+    for _ in range(cfg.d_pretrain):  # D first learns the (cloned) G's strokes, so that the first
+        # g-steps' rewards say something (SeqGAN's pre-training of D; an option: with a D at chance
+        # the normalised advantage walks G off its cloned start, but this measured no better, README)
+        learner.d_step(real[torch.randint(len(real), (cfg.N,), generator=pick)])
     reference = stream_seed(cfg.seed, name, "reference strokes")  # FID's held-out strokes, when fewer
     epochs = cfg.epochs_for(name)
     marks = set(stage_points(epochs, cfg.checkpoints))
