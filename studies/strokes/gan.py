@@ -7,16 +7,18 @@ Algorithm 1 of paper 001: per epoch one g-step (128-d noise, G's softmaxes over 
 20 widths for each of 5 points, sampling, the robot writes, W(.), D's output as the reward, the
 policy-gradient update of eqs. 7-10) and one d-step (as many fresh written strokes as real ones,
 eq. 6), in the loop both strokes studies share (``studies.strokes.training``).  The real
-strokes are KanjiVG's, drawn with the project's brush (``sim.strokes``).  ``--temperatures 1,0.7,0.5``
-lets model selection also pick the softmaxes' sampling temperature (measured on three seeds: no
-gain that holds, so the default samples as trained, as the paper does).  Before Algorithm 1, G is
-cloned from the training strokes (``--imitation 1000 --imitation_samples 4``, ours, measured: the
-geometric-mean FID over the floor 8.0-9.7 against 11.1-19.1 without, README; ``--imitation 0`` is
-the paper's random start).
+strokes are KanjiVG's, drawn with the project's brush (``sim.strokes``).  Before Algorithm 1, G
+is cloned from the training strokes (``--imitation 1000 --imitation_samples 16``: each stroke's
+likelihood under the best of 16 noise draws, ours, measured, README; ``--imitation 0`` is the
+paper's random start), and model selection also picks the softmaxes' sampling temperature
+(``--temperatures 1,0.5,0.25``; ``1`` samples as trained, as the paper does).  Together:
+the geometric-mean FID over the floor 4.1-4.7 on seeds 0, 3 and 4, against 8.0-9.7 with best of
+4 and temperature 1, and 11.1-19.1 without cloning (README).
 
 Scale: the paper trains 5,000 to 18,000 epochs per stroke type (section III-B), 64,500 in all;
 the default here is a tenth of each but at least 800 (``epoch_scale = 0.1``, ``min_epochs =
-800``: 7,050 epochs in all, 0.11 of the paper's), which runs in a few minutes on two CPU cores.
+800``: 7,050 epochs in all, 0.11 of the paper's), which runs in about six minutes on two CPU cores
+(two worker processes, ``--workers``).
 ``--epoch_scale 1 --min_epochs 1`` is the paper's schedule.
 
 Report (``out/``): ``report.md``; ``summary.csv`` (per type, for the generator kept by model
@@ -76,7 +78,8 @@ class StrokesGanConfig(StrokeStudyConfig):
     entropy_bonus: float = 0.0  # weight of G's softmax entropy given z in the loss (the RL entropy bonus)
     d_arch: str = "mlp"  # D: "mlp" (784-128-1, section II-B) or "cnn" (paper 002's convolutional D; ours)
     imitation: int = 1000  # behaviour cloning steps before Algorithm 1 (measured, README; 0 = paper)
-    imitation_samples: int = 4  # best of 4 noise draws per demonstration (measured; 1 = plain maximum likelihood)
+    imitation_samples: int = 16  # best of 16 noise draws per demonstration (measured; 1 = plain maximum likelihood)
+    temperatures: str = "1,0.5,0.25"  # softmax temperatures selection may pick (measured; "1" = as trained)
     epochs: int = 0  # per stroke type; 0 = the paper's epochs (section III-B) x epoch_scale,
     epoch_scale: float = 0.1  # but at least min_epochs
     min_epochs: int = 800

@@ -18,15 +18,15 @@ straight segment, which no real short left-falling or right-falling stroke is), 
 changes it and ``--paper true`` restores the paper's.  Model selection also picks the sampling
 temperature (``--temperatures``, default 1, 0.5, 0.25: the Gaussian's spread at 1, half, a quarter).
 Before Algorithm 1 the LSTM is cloned from the training strokes (``--imitation 1500
---imitation_samples 8``, ours, measured: the geometric-mean FID over the floor 3.6-4.6 against
-7.3-9.0 without, README; ``--imitation 0`` is the paper's random start).
+--imitation_samples 8``, ours, measured: the geometric-mean FID over the floor 3.1-4.9 on seeds
+0, 3 and 4 against 7.3-9.0 without, README; ``--imitation 0`` is the paper's random start).
 
 The robot is the fast writer, or with ``--writer arm`` paper 002's 3-DOF arm in pybullet
 (closed-form inverse kinematics, eqs. 5-8, ``sim.kinematics``), which writes every loop's
 segment in the physics simulation (about 20x slower than the fast writer; use fewer epochs).
 
 Scale: paper 002 does not give its number of epochs (paper 001, its predecessor, trains 5,000 to
-18,000 per type); the default, 900 epochs per type at batch 64 after 1,500 cloning steps, runs in about ten minutes
+18,000 per type); the default, 900 epochs per type at batch 64 after 1,500 cloning steps, runs in about six minutes
 on two CPU cores.
 
 Report (``out/``): ``report.md``; ``summary.csv`` (per type, for the generator kept by model
