@@ -10,7 +10,7 @@ from sim.config import ConfigError, add_dataclass_args
 from studies.strokes.bench import StrokeBench, prepare
 from studies.strokes.config import load_config
 from studies.strokes.report import dump_json
-from studies.strokes.training import train_types
+from studies.strokes.training import progress_bar, train_types
 
 
 def start_study(cfg) -> StrokeBench:
@@ -106,11 +106,7 @@ def train_types_in_workers(cfg, bench, make_robot, train_type, desc: str) -> lis
     ctx = get_context("spawn")
     names = list(cfg.type_list)
     ticks = ctx.Queue() if cfg.progress else None
-    bar = None
-    if cfg.progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=sum(cfg.epochs_for(n) for n in names), desc=desc, unit="epoch")
+    bar = progress_bar(cfg, desc)
     try:
         with ProcessPoolExecutor(min(cfg.workers, len(names)), mp_context=ctx, initializer=_start_worker,
                                  initargs=(cfg, bench, make_robot, train_type, ticks)) as pool:

@@ -153,10 +153,14 @@ def train_stroke_type(cfg, bench: StrokeBench, name: str, make_learner, bar=None
         imitation = learner.imitate(bench.demonstrations(name, learner.n_points), cfg.imitation, cfg.imitation_lr)
     real = torch.as_tensor(bench.real(name))
     pick = torch_generator(cfg.seed, name, "real batches")  # which real images each d-step sees
+
+    def d_step() -> dict:
+        return learner.d_step(real[torch.randint(len(real), (cfg.N,), generator=pick)])
+
     for _ in range(cfg.d_pretrain):  # D first learns the (cloned) G's strokes, so that the first
         # g-steps' rewards say something (SeqGAN's pre-training of D; an option: with a D at chance
         # the normalised advantage walks G off its cloned start, but this measured no better, README)
-        learner.d_step(real[torch.randint(len(real), (cfg.N,), generator=pick)])
+        d_step()
     reference = stream_seed(cfg.seed, name, "reference strokes")  # FID's held-out strokes, when fewer
     epochs = cfg.epochs_for(name)
     marks = set(stage_points(epochs, cfg.checkpoints))
@@ -187,7 +191,7 @@ def train_stroke_type(cfg, bench: StrokeBench, name: str, make_learner, bar=None
         for _ in range(cfg.g_steps):
             g = learner.g_step()
         for _ in range(cfg.d_steps):
-            d = learner.d_step(real[torch.randint(len(real), (cfg.N,), generator=pick)])
+            d = d_step()
         hist["iteration"].append(it + 1)
         for k, v in {**g, **d}.items():
             if k in hist:
@@ -204,11 +208,7 @@ def train_stroke_type(cfg, bench: StrokeBench, name: str, make_learner, bar=None
 def train_types(cfg, train_one, desc: str, close) -> list[dict]:
     """``train_one(name, bar)`` for every stroke type of ``cfg`` in order under one progress bar
     (epochs, with ``cfg.progress``); ``close()`` (the robot) runs whatever happens."""
-    bar = None
-    if cfg.progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=sum(cfg.epochs_for(n) for n in cfg.type_list), desc=desc, unit="epoch")
+    bar = progress_bar(cfg, desc)
     try:
         results = []
         for name in cfg.type_list:
@@ -220,3 +220,12 @@ def train_types(cfg, train_one, desc: str, close) -> list[dict]:
         if bar is not None:
             bar.close()
         close()
+
+
+def progress_bar(cfg, desc: str):
+    """The study's progress bar over every type's epochs (``None`` without ``cfg.progress``)."""
+    if not cfg.progress:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=sum(cfg.epochs_for(n) for n in cfg.type_list), desc=desc, unit="epoch")
