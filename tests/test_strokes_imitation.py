@@ -187,3 +187,78 @@ def test_the_gans_bfloat16_search_picks_the_float32_best_draws():
             picks.append(learner.demonstration_log_prob(data, torch.arange(64).repeat(16), noise)
                          .float().view(16, 64).argmax(0))
     assert (picks[0] == picks[1]).float().mean() >= 0.95
+
+
+def _pooled_gan(**hp):
+    torch.set_num_threads(1)
+    learner = StrokeGAN(make_robot("fast"), GanHyper(**hp), seed=0)
+    rng = np.random.default_rng(1)
+    demos = STROKE[None] + rng.normal(0, [1.5, 1.5, 0.3], (12, 5, 3)).astype(np.float32)
+    learner.imitate(demos, steps=0)
+    return learner, learner.demonstration_data(demos)
+
+
+def test_the_gans_pooled_table_is_each_pairs_likelihood():
+    learner, data = _pooled_gan()
+    pool, idx = learner.noise(7), torch.tensor([3, 0, 11, 3, 5])
+    table = learner.demonstration_log_prob_table(data, idx, pool)
+    pairs = learner.demonstration_log_prob(data, idx.repeat(7), pool.repeat_interleave(5, 0)).view(7, 5)
+    assert table.shape == (7, 5)
+    torch.testing.assert_close(table, pairs.detach(), rtol=1e-5, atol=1e-4)
+
+
+@pytest.mark.parametrize("reverse", [0.0, 0.5])
+def test_the_pooled_loss_is_each_demonstrations_best_draw_and_each_draws_best_demonstration(reverse, monkeypatch):
+    """Forward: each demonstration of the batch under the pool's draw that explains it best;
+    with ``imitation_reverse``: plus, weighted, each of the first ``batch`` draws' likelihood of
+    the demonstration (of all of them) it explains best.  Checked against a brute-force search."""
+    monkeypatch.setattr(StrokeGAN, "select_in_bfloat16", False)
+    learner, data = _pooled_gan(imitation_pool=9, imitation_reverse=reverse)
+    idx = torch.tensor([2, 7, 7, 10])
+    state = learner.gen.get_state()
+    loss = learner.imitation_loss(data, idx)
+    learner.gen.set_state(state)
+    pool = learner.noise(9)  # the draws the loss took
+    with torch.no_grad():
+        ll = torch.stack([learner.demonstration_log_prob(data, torch.arange(12), z.expand(12, -1)) for z in pool])  # [9, 12]
+    expected = -ll[:, idx].amax(0).mean() - reverse * ll[:4].amax(1).mean()
+    torch.testing.assert_close(loss.detach(), expected, rtol=1e-5, atol=1e-4)
+
+
+def test_the_pooled_search_covers_the_demonstrations_better_than_as_many_fresh_draws_each():
+    """With a pool of batch x 4 draws each demonstration picks among all of them, against 4 of its
+    own (the same G forward per step): after the same cloning, each demonstration is explained
+    better by the best of one common set of 256 noise draws (the recall both objectives aim at)."""
+    demos = STROKE[None] + np.random.default_rng(1).normal(0, [1.5, 1.5, 0.3], (12, 5, 3)).astype(np.float32)
+    common = torch.rand(256, GanHyper().Z, generator=torch.Generator().manual_seed(3)) * 2 - 1
+    recall = {}
+    for key, hp in (("fresh", {"imitation_samples": 4}), ("pool", {"imitation_pool": 4 * 12})):
+        learner, data = _pooled_gan(**hp)
+        learner.imitate(demos, steps=80, lr=3e-3)
+        with torch.no_grad():
+            recall[key] = float(learner.demonstration_log_prob_table(data, torch.arange(12), common).amax(0).mean())
+    assert recall["pool"] > recall["fresh"] + 1.0  # nats per stroke (measured: -3.3 against -6.6)
+
+
+def test_pool_settings_are_checked_before_any_work():
+    with pytest.raises(ValueError, match="imitation_pool"):
+        GanHyper(imitation_reverse=1.0)  # the reverse direction needs a pool
+    with pytest.raises(ValueError, match="imitation_pool"):
+        GanHyper(imitation_pool=-1)
+    with pytest.raises(ConfigError, match="imitation_pool is the GAN's"):
+        StrokesLstmConfig(imitation_pool=64, progress=False)  # the LSTM's likelihood has no table
+    assert StrokesGanConfig(imitation_pool=64, imitation_reverse=0.5, progress=False).hyper().imitation_pool == 64
+
+
+def test_the_gans_bfloat16_pooled_search_picks_the_float32_best_draws():
+    if not StrokeGAN.select_in_bfloat16:
+        pytest.skip("no native bfloat16 on this CPU: the search runs in float32")
+    learner, data = _pooled_gan(imitation_pool=256)
+    demos = STROKE[None] + np.random.default_rng(1).normal(0, [1.5, 1.5, 0.3], (12, 5, 3)).astype(np.float32)
+    learner.imitate(demos, steps=60, lr=3e-3)
+    pool = learner.noise(256)
+    picks = []
+    for bf in (False, True):
+        with torch.no_grad(), torch.autocast("cpu", torch.bfloat16, enabled=bf):
+            picks.append(learner.demonstration_log_prob_table(data, torch.arange(12), pool).float().argmax(0))
+    assert (picks[0] == picks[1]).float().mean() >= 0.9

@@ -104,8 +104,8 @@ def test_means_lie_in_the_eq4_box(bench):
     assert (mean >= 0).all() and (mean[:, :2] <= 28).all() and (mean[:, 2] <= 4).all()  # t = (28, 28, 4)
 
 
-def test_the_papers_loops_are_two_for_simple_and_five_for_complex_strokes_and_ours_five_for_all():
-    assert set(study.parse_loops(study.DEFAULT_LOOPS).values()) == {5}
+def test_the_papers_loops_are_two_for_simple_and_five_for_complex_strokes_and_ours_eight_for_all():
+    assert set(study.parse_loops(study.DEFAULT_LOOPS).values()) == {8}
     assert study.StrokesLstmConfig(paper=True).loops == study.PAPER_LOOPS
     loops = study.parse_loops(study.PAPER_LOOPS)
     assert {n for n, k in loops.items() if k == 2} == {"horizontal", "short_left_falling", "right_falling"}
@@ -123,7 +123,7 @@ def test_the_default_types_are_paper_002s():
     cfg = study.StrokesLstmConfig()
     assert cfg.type_list == ("horizontal", "short_left_falling", "right_falling", "vertical_turn_right_hook",
                              "horizontal_hook")  # section 3.1, in its order
-    assert cfg.loop_map["horizontal_hook"] == 5
+    assert cfg.loop_map["horizontal_hook"] == 8
     assert study.StrokesLstmConfig(types="horizontal hook").type_list == ("horizontal_hook",)
 
 

@@ -292,7 +292,47 @@ def test_the_rewritten_fid_nears_the_real_floor_with_many_points_and_not_with_tw
     n = 100
     floor = bench.real_floor("right_falling", n)
     assert bench.rewritten_fid("right_falling", n, 32) < 2.0 * floor + 1.0
-    assert bench.rewritten_fid("right_falling", n, 2) > 5 * floor  # 9x measured (this bench: 158 against 17.5)
+    assert bench.rewritten_fid("right_falling", n, 2) > 5 * floor  # 13x measured (this bench: 158 against 12.2)
     t = nearest_trajectory(np.array([[[3.2, 27.9, 0.26], [-4.0, 30.0, 9.0], [14.5, 0.01, 0.0]]], np.float32), 20)
     np.testing.assert_allclose(t, [[[3.5, 27.5, 0.25], [0.5, 27.5, 5.0], [14.5, 0.5, 0.25]]])
     np.testing.assert_array_equal(nearest_trajectory(t, 20), t)
+
+
+def test_the_real_floor_is_the_mean_over_fixed_sets_of_training_strokes(bench):
+    """One set of n real strokes against the held-out ones is a noisy floor (its FID spreads by a
+    factor of several over sets); the floor is the mean over ``FLOOR_DRAWS`` fixed sets, every
+    one n distinct training strokes, the same on every call."""
+    from studies.metrics import fid
+    from studies.strokes.bench import FLOOR_DRAWS
+    name, n = "right_falling", 100
+    sets = bench.training_subsets(name, n)
+    assert len(sets) == FLOOR_DRAWS and len({s.tobytes() for s in sets}) == FLOOR_DRAWS
+    assert all(len(np.unique(s)) == n and s.max() < len(bench.train.of(name)) for s in sets)
+    assert all(np.array_equal(a, b) for a, b in zip(sets, bench.training_subsets(name, n)))
+    train = bench.features(bench.train.of(name).images)
+    held = bench.features(bench.held_out(name, n, 0).images)
+    each = [fid(train[s], held) for s in sets]
+    assert bench.real_floor(name, n) == pytest.approx(np.mean(each), rel=1e-6)
+    assert max(each) > 1.2 * min(each)  # why one set is not enough
+    with pytest.raises(ValueError, match="training real strokes"):
+        bench.training_subsets(name, len(bench.train.of(name)) + 1)
+
+
+def test_validation_scores_are_the_mean_over_val_draws_sets_and_one_set_is_the_old_one(bench):
+    """``val_draws`` sets of validation strokes per candidate, each from its own fixed stream
+    (the first the one-set stream, so ``val_draws = 1`` scores as before): selection reads their
+    mean FID and variety, and never the held-out strokes."""
+    from hitl.strokes.gan import GanHyper, StrokeGAN
+    from sim.seeding import torch_generator
+    from studies.strokes.gan import StrokesGanConfig
+    from studies.strokes.training import make_robot, validation_scores
+    learner = StrokeGAN(make_robot("fast"), GanHyper(), seed=0)
+    name, n = "right_falling", bench.n_validation("right_falling")
+    sets = [bench.validate(name, learner.generate(n, gen=torch_generator(0, name, "validation", *((k,) if k else ())),
+                                                  temperature=0.5).images) for k in range(3)]
+    one = validation_scores(StrokesGanConfig(progress=False), bench, name, learner, None, 0.5)
+    three = validation_scores(StrokesGanConfig(val_draws=3, progress=False), bench, name, learner, None, 0.5)
+    assert one == {"fid": sets[0]["fid"], "variety": sets[0]["variety"]}
+    assert three["fid"] == pytest.approx(np.mean([s["fid"] for s in sets]), rel=1e-12)
+    assert three["variety"] == pytest.approx(np.mean([s["variety"] for s in sets]), rel=1e-12)
+    assert len({s["fid"] for s in sets}) == 3  # three different sets of strokes

@@ -89,13 +89,19 @@ class AdversarialHyper:
     ema: float = 0.0  # decay of the moving average of G's weights; 0 = no average
     imitation_weight: float = 0.0  # weight of the demonstrations' likelihood in each g-step; 0 = REINFORCE only
     imitation_samples: int = 1  # noise draws per demonstration, the best one's likelihood counts; 1 = plain MLE
+    imitation_pool: int = 0  # noise draws shared by a batch's demonstrations, each takes its best; 0 = imitation_samples each
+    imitation_reverse: float = 0.0  # with a pool: weight of each draw's likelihood of its best demonstration; 0 = none
 
     def __post_init__(self):
         if self.baseline not in BASELINES:
             raise ValueError(f"unknown baseline {self.baseline!r}; choose one of {', '.join(BASELINES)}")
         self.check_positive("batch", "minibatch_dims", "diversity_k", "imitation_samples")
-        if self.minibatch_kernels < 0 or self.diversity < 0 or self.direction < 0 or self.imitation_weight < 0:
-            raise ValueError("minibatch_kernels, diversity, direction and imitation_weight must be >= 0")
+        if (self.minibatch_kernels < 0 or self.diversity < 0 or self.direction < 0 or self.imitation_weight < 0
+                or self.imitation_pool < 0 or self.imitation_reverse < 0):
+            raise ValueError("minibatch_kernels, diversity, direction, imitation_weight, imitation_pool and "
+                             "imitation_reverse must be >= 0")
+        if self.imitation_reverse and not self.imitation_pool:
+            raise ValueError("imitation_reverse weighs the pool's draws against the demonstrations: set imitation_pool")
         if not 0.0 <= self.ema < 1.0:
             raise ValueError(f"ema must lie in [0, 1); got {self.ema}")
         if self.diversity and not 1 <= self.diversity_k < self.batch:
@@ -241,6 +247,8 @@ class AdversarialLearner:
         learns to ignore; more: the best-of-many objective, Bhattacharyya et al. 2018, a hard-EM
         form of implicit maximum likelihood, Li and Malik 2018, under which the noise comes to
         choose the stroke's shape and its variety comes from the noise as the papers intend)."""
+        if self.hp.imitation_pool:
+            return self.pooled_imitation_loss(data, idx)
         m, n = self.hp.imitation_samples, len(idx)
         noise = self.noise(n * m)
         if m == 1 or not self.reselectable:
@@ -253,6 +261,34 @@ class AdversarialLearner:
             best = self.demonstration_log_prob(data, idx.repeat(m), noise).float().view(m, n).argmax(0)
         chosen = noise.view(m, n, -1)[best, torch.arange(n)]
         return -self.demonstration_log_prob(data, idx, chosen).mean()
+
+    def pooled_imitation_loss(self, data, idx: torch.Tensor) -> torch.Tensor:
+        """:meth:`imitation_loss` with one pool of ``imitation_pool`` noise draws for the whole
+        batch: each demonstration's likelihood under its best draw of the pool (IMLE's shared
+        samples, Li and Malik 2018).  Where the likelihoods of every (draw, demonstration) pair
+        come from one pass over the pool (:meth:`demonstration_log_prob_table`), best of P costs
+        about what best of P / batch fresh draws each costs.
+
+        That direction covers the demonstrations but leaves the draws no demonstration picks
+        free to write anything.  ``imitation_reverse`` adds the other direction, weighted: for
+        ``batch`` draws of the pool, the likelihood of the demonstration (of all of them) each
+        explains best, so every noise comes to write some real stroke (the two directions of a
+        Chamfer distance; the forward one alone is recall, the reverse one precision)."""
+        pool, n = self.noise(self.hp.imitation_pool), len(idx)
+        with torch.no_grad(), torch.autocast("cpu", torch.bfloat16, enabled=self.select_in_bfloat16):
+            best = self.demonstration_log_prob_table(data, idx, pool).float().argmax(0)
+            if self.hp.imitation_reverse:
+                every = torch.arange(self.demos[0])
+                nearest = self.demonstration_log_prob_table(data, every, pool[:n]).float().argmax(1)
+        loss = -self.demonstration_log_prob(data, idx, pool[best]).mean()
+        if self.hp.imitation_reverse:
+            loss = loss - self.hp.imitation_reverse * self.demonstration_log_prob(data, nearest, pool[:n]).mean()
+        return loss
+
+    def demonstration_log_prob_table(self, data, idx: torch.Tensor, pool: torch.Tensor) -> torch.Tensor:
+        """``[len(pool), len(idx)]``: the log-likelihood of each demonstration ``idx`` under each
+        noise draw of ``pool`` (a learner whose likelihood is one pass per draw supplies it)."""
+        raise NotImplementedError(f"{type(self).__name__} has no pooled likelihood table: use imitation_samples")
 
     # where the CPU does bfloat16 natively (AMX / AVX-512 BF16), the search for the best draw
     # runs its matrix products in it (the GAN's M x batch rows 2.7x faster than in float32 on

@@ -230,6 +230,15 @@ class StrokeGAN(AdversarialLearner):
         s = Sample(noise, data[0][idx], data[1][idx], None)
         return self._log_prob(s, *self.G(noise))
 
+    def demonstration_log_prob_table(self, data, idx: torch.Tensor, pool: torch.Tensor) -> torch.Tensor:
+        """Eq. 7's log-probability of every demonstration ``idx`` under every noise draw of
+        ``pool``, ``[P, n]``: G's softmaxes for the pool once (points independent given z), then
+        each demonstration's positions and widths looked up in them."""
+        pos_logits, wid_logits = self.G(pool)
+        lp, lw = F.log_softmax(pos_logits.float(), -1), F.log_softmax(wid_logits.float(), -1)
+        point = torch.arange(self.hp.T_N)[None, :]  # [1, T_N] against the demonstrations' [n, T_N]
+        return (lp[:, point, data[0][idx]] + lw[:, point, data[1][idx]]).sum(-1)
+
     def g_step(self) -> dict:
         """One g-step (Algorithm 1 lines 4-13): sample, write, reward by D(W(G(z))), eq. 10 update."""
         s, pos_logits, wid_logits = self._draw(self.noise(self.hp.batch))

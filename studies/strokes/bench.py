@@ -29,6 +29,7 @@ from studies.strokes.measures import direction_fraction, distinct, human_paths, 
 
 TEST_FRACTION = 0.25  # of each type's real strokes: held out for the reported FID
 VALIDATION_FRACTION = 0.125  # of each type's real strokes: model selection
+FLOOR_DRAWS = 30  # sets of training strokes the real floor (and the rewritten copies' FID) is the mean over
 
 
 def real_tip_paths(strokes: StrokeSet) -> np.ndarray:
@@ -124,26 +125,41 @@ class StrokeBench:
         return self._cache[key]
 
     def real_floor(self, name: str, n: int) -> float:
-        """FID between n training and n held-out real strokes: what 'as real as real' scores."""
-        a = self.train.of(name).images[:n]
-        b = self.test.of(name).images[:n]
-        return fid(self.features(a), self.features(b))
+        """What 'as real as real' scores: the mean FID of ``FLOOR_DRAWS`` sets of ``n`` training
+        real strokes (:meth:`training_subsets`) against the held-out reference written strokes
+        are scored on.  One set's FID is a noisy estimate of it (for the right-falling stroke, 1.9
+        to 16.9 over the 30 sets of 200; the first 200 training strokes, the floor until
+        2026-12-20, third session, scored 1.25 for the horizontal stroke against a mean of 0.56,
+        1.05 for the short left-falling stroke against 1.59)."""
+        fr, _ = self._reference(name, n, 0)
+        feats = self._features("train", name)
+        return float(np.mean([fid(feats[s], fr) for s in self.training_subsets(name, n)]))
+
+    def training_subsets(self, name: str, n: int) -> list[np.ndarray]:
+        """``FLOOR_DRAWS`` fixed choices of ``n`` of the training strokes of ``name`` (sorted indices)."""
+        count = len(self.train.of(name))
+        if n > count:
+            raise ValueError(f"{n} strokes asked of {count} training real strokes of {name}")
+        rng = np.random.default_rng([FLOOR_DRAWS, self.data.names.index(name), n])
+        return [np.sort(rng.choice(count, n, replace=False)) for _ in range(FLOOR_DRAWS)]
 
     def rewritten_fid(self, name: str, n: int, points: int, nearest=None) -> float:
         """FID of ``n`` training real strokes rewritten through a learner's actions, against the
-        held-out reference a checkpoint's strokes are scored on: each resampled at ``points``
+        held-out reference a checkpoint's strokes are scored on (the mean over the floor's
+        sets of training strokes, :meth:`training_subsets`): each resampled at ``points``
         equal-arc-length points (:func:`~sim.strokes.dataset.resampled_tip_paths`), moved to
         the nearest trajectory the learner can write (``nearest``, e.g. G's pixel centres and
         width levels; none for the LSTM's continuous points) and written by the fast writer.
         What a learner of ``points`` straight segments scores if it copied real strokes: how much
         of the gap to :meth:`real_floor` its actions alone leave (equal arc length is a copy, not
         the best one: points placed on a stroke's corners can do better)."""
-        paths = self.demonstrations(name, points)[:n]
+        paths = self.demonstrations(name, points)
         if nearest is not None:
             paths = nearest(paths)
         images = np.asarray(FastWriter(n_points=points).write(paths).images)
         fr, _ = self._reference(name, n, 0)
-        return fid(self.features(images), fr)
+        feats = self.features(images)
+        return float(np.mean([fid(feats[s], fr) for s in self.training_subsets(name, n)]))
 
     def demonstrations(self, name: str, points: int) -> np.ndarray:
         """The training real strokes of ``name`` as trajectories of ``points`` equal-arc-length

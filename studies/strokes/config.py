@@ -19,7 +19,7 @@ from studies.strokes.training import SELECTIONS
 
 # the fields of hitl.strokes.adversarial.AdversarialHyper a study config sets under the same name
 LEVERS = ("minibatch_kernels", "minibatch_dims", "diversity", "diversity_k", "direction", "ema", "imitation_weight",
-          "imitation_samples")
+          "imitation_samples", "imitation_pool", "imitation_reverse")
 
 
 @dataclass
@@ -47,9 +47,12 @@ class StrokeStudyConfig:
     imitation_lr: float = 1e-3  # its Adam learning rate
     imitation_weight: float = 0.0  # the demonstrations' likelihood kept in every g-step's loss; 0 = REINFORCE only
     imitation_samples: int = 1  # noise draws per demonstration, the best counts (best of many); 1 = plain MLE
+    imitation_pool: int = 0  # noise draws shared by a batch's demonstrations, each its best (the GAN); 0 = imitation_samples
+    imitation_reverse: float = 0.0  # with a pool: each of a batch of its draws also fits its best demonstration; 0 = none
     d_pretrain: int = 0  # d-steps on the (cloned) G's strokes before Algorithm 1 (SeqGAN's pre-training of D); 0 = none
     select: str = "validation"  # which generator is kept: "validation" (lowest validation FID) or "final"
     select_variety: float = 0.7  # ... among those at least this varied on the validation split (0: FID alone)
+    val_draws: int = 1  # sets of validation strokes each candidate writes; selection reads their mean FID and variety
     temperatures: str = "1"  # sampling temperatures selection may pick, comma-separated; "1" = the policy as trained
     per_type: int = 800  # real strokes per type (paper 001: "more than 500"): 500 train, 100 validation, 200 held out
     n_eval: int = 200  # strokes written per checkpoint for FID/KID/accuracy (= held-out per type)
@@ -68,7 +71,7 @@ class StrokeStudyConfig:
     # what ``paper`` sets (a study may add to it)
     PAPER: ClassVar[dict] = {"baseline": "none", "minibatch_kernels": 0, "diversity": 0.0, "direction": 0.0,
                              "ema": 0.0, "select": "final", "temperatures": "1", "imitation": 0,
-                             "imitation_weight": 0.0, "d_pretrain": 0}
+                             "imitation_weight": 0.0, "imitation_pool": 0, "imitation_reverse": 0.0, "d_pretrain": 0}
 
     def __post_init__(self):
         if self.paper:
@@ -94,7 +97,7 @@ class StrokeStudyConfig:
             raise ConfigError(f"d_pretrain must be >= 0 (d-steps before Algorithm 1); got {self.d_pretrain}")
         if self.imitation < 0 or not self.imitation_lr > 0:
             raise ConfigError(f"imitation must be >= 0 and imitation_lr > 0; got {self.imitation}, {self.imitation_lr}")
-        self.check_positive("N", "g_steps", "d_steps", "per_type", "checkpoints", "threads", "workers")
+        self.check_positive("N", "g_steps", "d_steps", "per_type", "checkpoints", "threads", "workers", "val_draws")
 
     def check_positive(self, *names: str) -> None:
         for name in names:

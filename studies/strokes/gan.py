@@ -8,12 +8,13 @@ Algorithm 1 of paper 001: per epoch one g-step (128-d noise, G's softmaxes over 
 policy-gradient update of eqs. 7-10) and one d-step (as many fresh written strokes as real ones,
 eq. 6), in the loop both strokes studies share (``studies.strokes.training``).  The real
 strokes are KanjiVG's, drawn with the project's brush (``sim.strokes``).  Before Algorithm 1, G
-is cloned from the training strokes (``--imitation 1000 --imitation_samples 16``: each stroke's
-likelihood under the best of 16 noise draws, ours, measured, README; ``--imitation 0`` is the
-paper's random start), and model selection also picks the softmaxes' sampling temperature
-(``--temperatures 1,0.5,0.25``; ``1`` samples as trained, as the paper does).  Together:
-the geometric-mean FID over the floor 4.1-4.7 on seeds 0, 3 and 4, against 8.0-9.7 with best of
-4 and temperature 1, and 11.1-19.1 without cloning (README).
+is cloned from the training strokes (``--imitation 1000 --imitation_pool 256``: each stroke's
+likelihood under the best of one pool of 256 noise draws the batch shares, ours, measured,
+README; ``--imitation_pool 0 --imitation_samples 16`` is the best of 16 draws of its own, the
+default before; ``--imitation 0`` is the paper's random start), and model selection also picks
+the softmaxes' sampling temperature (``--temperatures 1,0.5,0.25``; ``1`` samples as trained, as
+the paper does).  Together: the geometric-mean FID over the floor 3.8-4.2 on seeds 0, 3 and 4,
+against 4.8-5.5 with best of 16 and 9.3-11.4 with best of 4 at temperature 1 (README).
 
 Scale: the paper trains 5,000 to 18,000 epochs per stroke type (section III-B), 64,500 in all;
 the default here is a tenth of each but at least 800 (``epoch_scale = 0.1``, ``min_epochs =
@@ -79,6 +80,7 @@ class StrokesGanConfig(StrokeStudyConfig):
     d_arch: str = "mlp"  # D: "mlp" (784-128-1, section II-B) or "cnn" (paper 002's convolutional D; ours)
     imitation: int = 1000  # behaviour cloning steps before Algorithm 1 (measured, README; 0 = paper)
     imitation_samples: int = 16  # best of 16 noise draws per demonstration (measured; 1 = plain maximum likelihood)
+    imitation_pool: int = 256  # instead: each demonstration the best of one pool of 256 draws (measured; 0 = imitation_samples)
     temperatures: str = "1,0.5,0.25"  # softmax temperatures selection may pick (measured; "1" = as trained)
     epochs: int = 0  # per stroke type; 0 = the paper's epochs (section III-B) x epoch_scale,
     epoch_scale: float = 0.1  # but at least min_epochs

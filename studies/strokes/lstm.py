@@ -13,21 +13,24 @@ proportion, eqs. 13-15) and one d-step (eq. 12), in the loop both strokes studie
 (``studies.strokes.training``).  Paper 002 gives ``k = 2`` loops for the simple strokes, 5 for the
 complex ones (section 2.2; which is which is not listed in the paper: ``PAPER_LOOPS`` takes the
 straight strokes horizontal, short left-falling and right-falling as simple, the turning or
-curving ones as complex); the default is 5 for every type (ours, measured: two points make one
-straight segment, which no real short left-falling or right-falling stroke is), ``--loops``
-changes it and ``--paper true`` restores the paper's.  Model selection also picks the sampling
-temperature (``--temperatures``, default 1, 0.5, 0.25: the Gaussian's spread at 1, half, a quarter).
-Before Algorithm 1 the LSTM is cloned from the training strokes (``--imitation 1500
---imitation_samples 8``, ours, measured: the geometric-mean FID over the floor 3.1-4.9 on seeds
-0, 3 and 4 against 7.3-9.0 without, README; ``--imitation 0`` is the paper's random start).
+curving ones as complex); the default is 8 for every type (ours, measured: two points make one
+straight segment, which no real short left-falling or right-falling stroke is, and real strokes
+copied through five points score 7.0x and 13x the floor for the two hooks, through eight 1.6x and
+1.9x), ``--loops`` changes it and ``--paper true`` restores the paper's.  Model selection also
+picks the sampling temperature (``--temperatures``, default 1, 0.5, 0.25, 0.1: the Gaussian's
+spread at 1, half, a quarter, a tenth).  Before Algorithm 1 the LSTM is cloned from the training
+strokes (``--imitation 1500 --imitation_samples 8``, ours, measured, README; ``--imitation 0`` is
+the paper's random start).  Together: the geometric-mean FID over the floor 2.8-3.5 on seeds 0,
+3 and 4, against 3.3-5.2 with five loops and temperatures down to 0.25, and 7.6-9.4 without
+cloning (README).
 
 The robot is the fast writer, or with ``--writer arm`` paper 002's 3-DOF arm in pybullet
 (closed-form inverse kinematics, eqs. 5-8, ``sim.kinematics``), which writes every loop's
 segment in the physics simulation (about 20x slower than the fast writer; use fewer epochs).
 
 Scale: paper 002 does not give its number of epochs (paper 001, its predecessor, trains 5,000 to
-18,000 per type); the default, 900 epochs per type at batch 64 after 1,500 cloning steps, runs in about six minutes
-on two CPU cores.
+18,000 per type); the default, 900 epochs per type at batch 64 after 1,500 cloning steps, runs in about nine minutes
+on two CPU cores (two worker processes, ``--workers``).
 
 Report (``out/``): ``report.md``; ``summary.csv`` (per type, for the generator kept by model
 selection on the validation split: its epoch and kind, FID against held-out real strokes with
@@ -61,9 +64,10 @@ from studies.strokes.training import make_robot, train_stroke_type
 # section 2.2: 2 loops for the simple strokes, 5 for the complex ones (which is which: module docstring)
 PAPER_LOOPS = ("horizontal:2,short_left_falling:2,right_falling:2,"
                "horizontal_left_falling:5,long_left_falling:5,vertical_turn_right_hook:5,horizontal_hook:5")
-# ours (measured, README): 5 for every type; two points make a straight segment, and real strokes
-# rewritten through two points score 7.7-52x the real floor, through five 0.9-3.2x (StrokeBench.rewritten_fid)
-DEFAULT_LOOPS = ",".join(f"{part.split(':')[0]}:5" for part in PAPER_LOOPS.split(","))
+# ours (measured, README): 8 for every type; two points make a straight segment, and real strokes
+# rewritten through two points score 7.7-52x the real floor, through five 1.2-13x (the hooks 7.0x and
+# 13x), through eight 1.0-1.9x (StrokeBench.rewritten_fid)
+DEFAULT_LOOPS = ",".join(f"{part.split(':')[0]}:8" for part in PAPER_LOOPS.split(","))
 
 
 def parse_loops(spec: str) -> dict[str, int]:
@@ -95,7 +99,7 @@ class StrokesLstmConfig(StrokeStudyConfig):
 
     hidden: int = 60  # LSTM hidden units (section 2.2)
     fc_hidden: int = 64  # f's first layer (eq. 2)
-    loops: str = DEFAULT_LOOPS  # k per type: 5 for all (ours); PAPER_LOOPS: 2 simple, 5 complex (section 2.2)
+    loops: str = DEFAULT_LOOPS  # k per type: 8 for all (ours); PAPER_LOOPS: 2 simple, 5 complex (section 2.2)
     sigma: float = 1.0  # Gaussian std of x and y in paper units (eqs. 3-4)
     sigma_z: float = 1.0  # Gaussian std of the press z; sigma * t_z / 28 scales it like x and y (eq. 4's t)
     t_z: float = 4.0  # eq. 4's t = (28, 28, t_z): the largest brush press
@@ -113,7 +117,7 @@ class StrokesLstmConfig(StrokeStudyConfig):
     out: str = "runs/strokes_lstm"
 
     PAPER_TYPES: ClassVar[tuple[str, ...]] = PAPER_002_TYPES
-    temperatures: str = "1,0.5,0.25"  # sampling temperatures selection may pick (measured; "1" = as trained)
+    temperatures: str = "1,0.5,0.25,0.1"  # sampling temperatures selection may pick (measured; "1" = as trained)
     PAPER: ClassVar[dict] = {**StrokeStudyConfig.PAPER, "step_noise": 0, "loops": PAPER_LOOPS}
 
     def __post_init__(self):
@@ -125,6 +129,10 @@ class StrokesLstmConfig(StrokeStudyConfig):
         if self.sigma <= 0 or self.sigma_z <= 0 or self.t_z <= 0 or self.step_noise < 0:
             raise ConfigError(f"sigma, sigma_z and t_z must be positive, step_noise >= 0; got {self.sigma}, "
                               f"{self.sigma_z}, {self.t_z}, {self.step_noise}")
+        try:
+            self.hyper()  # LstmHyper's own checks (imitation_pool, ...), as a ConfigError before any work
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
 
     def epochs_for(self, name: str) -> int:
         return self.epochs

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from studies.report import grid, markdown_table, save_figure, write_csv
-from studies.strokes.bench import StrokeBench
+from studies.strokes.bench import FLOOR_DRAWS, StrokeBench
 
 KVG_CREDIT = ("Real strokes: KanjiVG (https://kanjivg.tagaini.net), (c) Ulrich Apel, "
               "CC BY-SA 3.0, from the `kanjivg` package.")
@@ -38,10 +38,10 @@ COLUMNS = (
     "validation strokes are at least `select_variety` as varied as the real ones (the lowest of all when "
     "none is; the last epoch's at temperature 1 with `select = final`); the held-out real strokes below decide nothing.  `fid`: FID of `n_eval` written "
     "against as many held-out real strokes of the type in the judge's feature space (lower is better; "
-    "`fid_start`, before the first adversarial step (untrained, or after behaviour cloning with `imitation` > 0, whose loss over its first and last tenth of steps is `imitation_loss_first` / `imitation_loss_last`), and `fid_last_epoch` beside it); `fid_real_vs_real`: real against real, the floor; "
+    "`fid_start`, before the first adversarial step (untrained, or after behaviour cloning with `imitation` > 0, whose loss over its first and last tenth of steps is `imitation_loss_first` / `imitation_loss_last`), and `fid_last_epoch` beside it); `fid_real_vs_real`: real against real, the floor (the mean FID of " f"{FLOOR_DRAWS} fixed sets of as many training strokes against the same held-out ones; one set's is a noisy estimate); "
     "`fid_over_floor` their ratio; `fid_rewritten`: training real strokes rewritten through the learner's "
     "own actions (resampled at its points by equal arc length, moved to what it can write) against the same "
-    "held-out strokes: what copying real strokes through those actions scores (`rewritten_over_floor` over "
+    "held-out strokes (the mean over the floor's sets): what copying real strokes through those actions scores (`rewritten_over_floor` over "
     "the real floor; a learner that places its points better, e.g. on a stroke's corners, can go below it).  "
     "`accuracy`: fraction the judge classifies as their type; `empty`: "
     "fraction with no ink.  `variety`: mean pairwise distance of the written strokes in the judge's "
@@ -57,11 +57,14 @@ COLUMNS = (
 
 def lever_line(cfg) -> str:
     """The report's line on the levers of ours and the model selection."""
+    search = (f"each demonstration the best of a pool of {cfg.imitation_pool} draws, reverse weight "
+              f"{cfg.imitation_reverse:g}" if cfg.imitation_pool else f"best of {cfg.imitation_samples}")
     return (f"Levers (0 = the paper): minibatch discrimination kernels {cfg.minibatch_kernels}, entropy reward "
             f"{cfg.diversity:g}, start reward {cfg.direction:g}, EMA decay {cfg.ema:g}; behaviour cloning "
-            f"{cfg.imitation} steps (best of {cfg.imitation_samples}, weight in every g-step {cfg.imitation_weight:g}), "
+            f"{cfg.imitation} steps ({search}, weight in every g-step {cfg.imitation_weight:g}), "
             f"D pre-trained {cfg.d_pretrain} d-steps; baseline `{cfg.baseline}`; "
-            f"kept generator: `select = {cfg.select}` (`select_variety = {cfg.select_variety:g}`, sampling "
+            f"kept generator: `select = {cfg.select}` (`select_variety = {cfg.select_variety:g}`, `val_draws = "
+            f"{cfg.val_draws}`, sampling "
             f"temperatures {', '.join(f'{t:g}' for t in cfg.temperature_list)}).")
 
 

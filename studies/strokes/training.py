@@ -128,6 +128,20 @@ class Selection:
         return self._kept()[5]
 
 
+def validation_scores(cfg, bench: StrokeBench, name: str, learner, net, temperature: float) -> dict:
+    """A candidate's validation FID and variety (:meth:`StrokeBench.validate`), the means over
+    ``cfg.val_draws`` sets of strokes it writes (each of the validation split's size, every
+    checkpoint drawing the same noise: stream ``"validation"``, then ``("validation", k)``).
+    One set's FID is noisy at 100 strokes, and the lowest of many noisy candidates is picked
+    for its luck as much as for its strokes; more sets average that luck out."""
+    draws = []
+    for k in range(cfg.val_draws):
+        gen = torch_generator(cfg.seed, name, "validation", *((k,) if k else ()))
+        draws.append(bench.validate(name, learner.generate(bench.n_validation(name), net=net,
+                                                           temperature=temperature, gen=gen).images))
+    return {key: float(np.mean([d[key] for d in draws])) for key in ("fid", "variety")}
+
+
 def train_stroke_type(cfg, bench: StrokeBench, name: str, make_learner, bar=None, measures=None) -> dict:
     """Algorithm 1 (papers 001 and 002) for the stroke type ``name``, evaluated at the checkpoints.
 
@@ -174,9 +188,7 @@ def train_stroke_type(cfg, bench: StrokeBench, name: str, make_learner, bar=None
             for label, net in learner.generators().items():
                 extra = measures(learner, net) if measures else {}
                 for temperature in cfg.temperature_list:
-                    val = learner.generate(bench.n_validation(name), net=net, temperature=temperature,
-                                           gen=torch_generator(cfg.seed, name, "validation"))
-                    val_scores = bench.validate(name, val.images)
+                    val_scores = validation_scores(cfg, bench, name, learner, net, temperature)
                     written = learner.generate(cfg.n_eval, net=net, temperature=temperature,
                                                gen=torch_generator(cfg.seed, name, "evaluation"))
                     row = {"iteration": it, "generator": label, "temperature": temperature,
