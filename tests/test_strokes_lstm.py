@@ -198,7 +198,7 @@ def test_study_runs_end_to_end_and_writes_its_report(bench, tmp_path, monkeypatc
     found = json.loads((tmp_path / "findings.json").read_text())
     s = found["summary"]
     assert [r["loops_k"] for r in s] == [2, 5]
-    assert all(r["chosen_temperature"] in (1.0, 0.5, 0.25) for r in s)  # the default temperatures
+    assert all(r["chosen_temperature"] in (1.0, 0.5, 0.25, 0.1) for r in s)  # the default temperatures
     assert [r["fid_rewritten"] > r["fid_real_vs_real"] for r in s] == [True, True]
     assert all(0.0 <= r["direction"] <= 1.0 for r in s)
     assert set(found["goals"]["long_left_falling"]) == {"fid_over_floor", "variety", "thickness", "direction"}
