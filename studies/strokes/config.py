@@ -99,6 +99,14 @@ class StrokeStudyConfig:
             raise ConfigError(f"imitation must be >= 0 and imitation_lr > 0; got {self.imitation}, {self.imitation_lr}")
         self.check_positive("N", "g_steps", "d_steps", "per_type", "checkpoints", "threads", "workers", "val_draws")
 
+    def check_hyper(self) -> None:
+        """The learner's own checks (its hyper-parameters' ``__post_init__``, through the study's
+        ``hyper()``) as a :class:`ConfigError`, before any work."""
+        try:
+            self.hyper()
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
+
     def check_positive(self, *names: str) -> None:
         for name in names:
             if getattr(self, name) < 1:

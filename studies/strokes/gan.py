@@ -94,10 +94,7 @@ class StrokesGanConfig(StrokeStudyConfig):
     def __post_init__(self):
         super().__post_init__()
         self.check_positive("Z", "T_N", "R_N")
-        try:
-            self.hyper()  # GanHyper's own checks (d_arch, ...), as a ConfigError before any work
-        except ValueError as exc:
-            raise ConfigError(str(exc)) from None
+        self.check_hyper()  # GanHyper's (d_arch, ...)
         if self.epochs < 0 or self.min_epochs < 1 or self.epoch_scale <= 0:
             raise ConfigError(f"epochs must be >= 0, min_epochs >= 1 and epoch_scale > 0; got {self.epochs}, "
                               f"{self.min_epochs}, {self.epoch_scale}")

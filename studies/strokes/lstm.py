@@ -129,10 +129,7 @@ class StrokesLstmConfig(StrokeStudyConfig):
         if self.sigma <= 0 or self.sigma_z <= 0 or self.t_z <= 0 or self.step_noise < 0:
             raise ConfigError(f"sigma, sigma_z and t_z must be positive, step_noise >= 0; got {self.sigma}, "
                               f"{self.sigma_z}, {self.t_z}, {self.step_noise}")
-        try:
-            self.hyper()  # LstmHyper's own checks (imitation_pool, ...), as a ConfigError before any work
-        except ValueError as exc:
-            raise ConfigError(str(exc)) from None
+        self.check_hyper()  # LstmHyper's (imitation_pool, ...)
 
     def epochs_for(self, name: str) -> int:
         return self.epochs
