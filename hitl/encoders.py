@@ -110,18 +110,10 @@ def _train_autoencoder(k: int, seed: int):
 def _cached_encoder(k: int, seed: int):
     import hashlib
 
-    import torch
-
     from sim.classifier import cache_dir, cached_module
 
-    def train():
-        with torch.random.fork_rng():
-            threads = torch.get_num_threads()
-            torch.set_num_threads(1)
-            try:
-                return _train_autoencoder(k, seed)
-            finally:
-                torch.set_num_threads(threads)
+    def train():  # cached_module trains it on one thread, the caller's random state set aside
+        return _train_autoencoder(k, seed)
 
     tag = hashlib.sha1(f"autoencoder/{k}/{seed}/{AE_EPOCHS}/v1".encode()).hexdigest()[:16]
     return cached_module(cache_dir() / f"style-autoencoder-{tag}.pt", lambda: _autoencoder_modules(k)[0], train)

@@ -115,11 +115,13 @@ def cache_dir() -> Path:
 
 def cached_classifier(role: str, images, labels, n_classes: int = 10, seed: int = 0,
                       epochs: int = 12, progress: bool = False) -> GlyphClassifier:
-    """Train once per (role, data, seed, epochs) and keep the weights on disk (weights_only)."""
+    """Train once per (role, data, seed, epochs) and keep the weights on disk (weights_only).
+    The weights do not depend on the caller's thread count or random state (:func:`cached_module`),
+    so whichever program fills the cache first, every later one reads the same judge."""
     images = np.ascontiguousarray(images, dtype=np.float32)
     labels = np.ascontiguousarray(labels, dtype=np.int64)
     h = hashlib.sha1()
-    for part in (role.encode(), images.tobytes(), labels.tobytes(), f"{n_classes}/{seed}/{epochs}/v1".encode()):
+    for part in (role.encode(), images.tobytes(), labels.tobytes(), f"{n_classes}/{seed}/{epochs}/v2".encode()):
         h.update(part)
     return cached_module(cache_dir() / f"{role}-{h.hexdigest()[:16]}.pt", lambda: GlyphClassifier(n_classes),
                          lambda: train_classifier(images, labels, n_classes, seed=seed, epochs=epochs,
@@ -128,7 +130,15 @@ def cached_classifier(role: str, images, labels, n_classes: int = 10, seed: int 
 
 def cached_module(path: Path, empty, train) -> torch.nn.Module:
     """A trained module kept on disk: ``empty()`` with the weights at ``path`` (weights_only), or
-    ``train()``'s module, saved there atomically.  Returned in eval mode."""
+    ``train()``'s module, saved there atomically.  Returned in eval mode.
+
+    ``train()`` runs on one thread and with the caller's random state set aside: a parallel
+    reduction sums in another order on two threads than on one (the strokes judge trained on two
+    threads differed from the one-thread judge by up to 0.1 in a weight, and the long
+    left-falling stroke's floor read 4.84 against 4.74), and a
+    training that reseeds torch would leave a first run (which trains) on another random
+    stream than the runs after it (which load).  Either would make a study's numbers depend on
+    what filled the cache."""
     if path.exists():
         model = empty()
         try:
@@ -136,9 +146,20 @@ def cached_module(path: Path, empty, train) -> torch.nn.Module:
             return model.eval()
         except Exception:  # a stale or truncated cache entry: retrain and overwrite
             pass
-    model = train()
+    model = trained_alone(train)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(f".tmp{os.getpid()}")
     torch.save(model.state_dict(), tmp)
     os.replace(tmp, path)
     return model.eval()
+
+
+def trained_alone(train):
+    """``train()`` on one torch thread with the global random state forked (both restored)."""
+    threads = torch.get_num_threads()
+    with torch.random.fork_rng(devices=[]):
+        torch.set_num_threads(1)
+        try:
+            return train()
+        finally:
+            torch.set_num_threads(threads)

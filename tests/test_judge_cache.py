@@ -1,0 +1,44 @@
+"""The cached judges (sim.classifier.cached_classifier / cached_module) do not depend on the
+program that trained them: its thread count, or its random state.
+
+On two threads a parallel reduction sums in another order than on one, and the strokes judge
+trained so differed from the one-thread judge by up to 0.1 in a weight (every floor and FID of
+the strokes studies moved with it); whichever program filled the cache first decided every
+later study's numbers.  And a training that reseeds torch left the run that trained the judge
+on another random stream than the runs that load it.
+"""
+import numpy as np
+import torch
+
+from sim.classifier import cached_classifier
+from sim.datasets import mnist_5k
+
+
+def _judge(tmp_path, folder, monkeypatch, images, labels):
+    monkeypatch.setenv("WRITING_LAB_CACHE", str(tmp_path / folder))
+    return cached_classifier("probe", images, labels, 10, seed=1, epochs=1)
+
+
+def test_cached_judge_is_the_same_on_any_thread_count_and_leaves_the_callers_state(tmp_path, monkeypatch):
+    data = mnist_5k()
+    images, labels = np.array(data.images[:512]), np.array(data.labels[:512])
+    threads = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)  # 512 digits, one epoch: enough for two threads to sum otherwise
+        torch.manual_seed(7)
+        on_two = _judge(tmp_path, "two", monkeypatch, images, labels)
+        after = torch.rand(3)
+        assert torch.get_num_threads() == 2  # the caller's thread count is restored
+        torch.manual_seed(7)
+        assert torch.equal(after, torch.rand(3))  # ... and its random stream untouched
+        torch.set_num_threads(1)
+        on_one = _judge(tmp_path, "one", monkeypatch, images, labels)
+    finally:
+        torch.set_num_threads(threads)
+    a, b = on_two.state_dict(), on_one.state_dict()
+    assert a.keys() == b.keys()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    # and the judge read back from the cache is the one trained
+    again = _judge(tmp_path, "two", monkeypatch, images, labels).state_dict()
+    assert all(torch.equal(again[k], a[k]) for k in a)
