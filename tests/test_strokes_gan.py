@@ -26,8 +26,9 @@ def bench():
     return prepare(per_type=400, seed=0, judge_seed=202, judge_epochs=8)
 
 
-def _write():
-    return FastWriter(n_points=5).write
+def _write(points: int = 5):
+    """The fast writer for ``points`` points (G's T_N: GanHyper's 5, the study config's own)."""
+    return FastWriter(n_points=points).write
 
 
 def test_generator_outputs_eq1_softmaxes():
@@ -132,6 +133,10 @@ def test_config_file_and_command_line_override_defaults(tmp_path):
     assert [default.epochs_for(n) for n in default.type_list] == [800, 800, 1450, 1400, 800, 1800]
     assert study.StrokesGanConfig(epochs=7).epochs_for("right_falling") == 7
     assert len(study.StrokesGanConfig(types="all").type_list) == 7
+    # G writes six points (ours, measured: README); the paper's five are one option away
+    assert default.T_N == 6 and default.hyper().T_N == 6 and GanHyper().T_N == 5
+    assert study.StrokesGanConfig(paper=True).hyper().T_N == 5
+    assert study.StrokesGanConfig(T_N=5).hyper().T_N == 5
 
 
 def test_same_seed_same_numbers(bench):
@@ -139,14 +144,14 @@ def test_same_seed_same_numbers(bench):
               diversity=0.5, direction=0.5, ema=0.9, select="validation", imitation=30,
               imitation_weight=0.1)  # every lever on
     cfg = study.StrokesGanConfig(**kw)
-    a = study.train_type(cfg, bench, "right_falling", _write())
-    b = study.train_type(cfg, bench, "right_falling", _write())
+    a = study.train_type(cfg, bench, "right_falling", _write(cfg.T_N))
+    b = study.train_type(cfg, bench, "right_falling", _write(cfg.T_N))
     assert a["history"] == b["history"]
     assert [c["fid"] for c in a["checkpoints"]] == [c["fid"] for c in b["checkpoints"]]
     assert a["chosen"] == b["chosen"]
     np.testing.assert_array_equal(a["final"].images, b["final"].images)
     np.testing.assert_array_equal(a["kept"].points, b["kept"].points)
-    c = study.train_type(study.StrokesGanConfig(**{**kw, "seed": 1}), bench, "right_falling", _write())
+    c = study.train_type(study.StrokesGanConfig(**{**kw, "seed": 1}), bench, "right_falling", _write(cfg.T_N))
     assert c["history"]["d_loss"] != a["history"]["d_loss"]
 
 
@@ -155,7 +160,7 @@ def test_training_writes_strokes_of_the_target_type_and_fid_falls(bench, name):
     """Reduced Algorithm 1 (250 epochs at a higher learning rate than the study's default)."""
     cfg = study.StrokesGanConfig(types=name, epochs=250, lr_g=1e-3, checkpoints=2, n_eval=100, progress=False,
                                  ema=0.0, imitation=0)  # G itself, no moving average, learning from scratch
-    r = study.train_type(cfg, bench, name, _write())
+    r = study.train_type(cfg, bench, name, _write(cfg.T_N))
     first, last = r["checkpoints"][0], r["checkpoints"][-1]
     assert first["iteration"] == 0 and last["iteration"] == 250 and last["generator"] == "G"
     assert first["accuracy"] < 0.35  # untrained: a random zigzag is no stroke type in particular
@@ -194,7 +199,7 @@ def test_d_pretrain_teaches_d_the_cloned_strokes_before_the_first_g_step(bench):
     for d_pretrain in (0, 60):
         cfg = study.StrokesGanConfig(types="right_falling", epochs=1, checkpoints=1, n_eval=30, progress=False,
                                      imitation=30, imitation_samples=4, d_pretrain=d_pretrain)
-        h = study.train_type(cfg, bench, "right_falling", _write())["history"]
+        h = study.train_type(cfg, bench, "right_falling", _write(cfg.T_N))["history"]
         gaps[d_pretrain] = h["d_real"][0] - h["d_fake"][0]
     assert abs(gaps[0]) < 0.05 and gaps[60] > 0.2, gaps
     assert study.StrokesGanConfig(paper=True, d_pretrain=100).d_pretrain == 0

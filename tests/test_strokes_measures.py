@@ -143,7 +143,7 @@ def test_model_selection_never_reads_the_held_out_split(bench):
     generator is kept (its epoch, kind and strokes), though every held-out score changed."""
     cfg = gan_study.StrokesGanConfig(types="horizontal", epochs=40, checkpoints=4, n_eval=40, ema=0.9,
                                      select="validation", progress=False, imitation=50)  # cloning reads train only
-    write = FastWriter(n_points=5).write
+    write = FastWriter(n_points=cfg.T_N).write
     a = gan_study.train_type(cfg, bench, "horizontal", write)
     t = bench.test
     noise = np.random.default_rng(0).random(t.images.shape).astype(np.float32)
@@ -269,7 +269,7 @@ def test_temperatures_must_include_one_and_be_numbers():
 def test_the_study_scores_every_temperature_and_keeps_one_of_them(bench):
     cfg = gan_study.StrokesGanConfig(types="horizontal", epochs=20, checkpoints=2, n_eval=40, ema=0.9,
                                      temperatures="1,0.5", progress=False, imitation=20)
-    r = gan_study.train_type(cfg, bench, "horizontal", FastWriter(n_points=5).write)
+    r = gan_study.train_type(cfg, bench, "horizontal", FastWriter(n_points=cfg.T_N).write)
     assert {(x["generator"], x["temperature"]) for x in r["checkpoints"]} == \
         {("G", 1.0), ("G", 0.5), ("EMA", 1.0), ("EMA", 0.5)}
     c = r["chosen"]

@@ -4,7 +4,7 @@
 
 For each stroke type, one generator/discriminator pair (``hitl.strokes.gan``) is trained by
 Algorithm 1 of paper 001: per epoch one g-step (128-d noise, G's softmaxes over 784 positions and
-20 widths for each of 5 points, sampling, the robot writes, W(.), D's output as the reward, the
+20 widths for each of ``T_N`` points, sampling, the robot writes, W(.), D's output as the reward, the
 policy-gradient update of eqs. 7-10) and one d-step (as many fresh written strokes as real ones,
 eq. 6), in the loop both strokes studies share (``studies.strokes.training``).  The real
 strokes are KanjiVG's, drawn with the project's brush (``sim.strokes``).  Before Algorithm 1, G
@@ -14,12 +14,17 @@ README; ``--imitation_pool 0 --imitation_samples 16`` is the best of 16 draws of
 default before; ``--imitation 0`` is the paper's random start), and model selection also picks
 the softmaxes' sampling temperature (``--temperatures 1,0.5,0.25``; ``1`` samples as trained, as
 the paper does).  Together: the geometric-mean FID over the floor 3.8-4.2 on seeds 0, 3 and 4,
-against 4.8-5.5 with best of 16 and 9.3-11.4 with best of 4 at temperature 1 (README).
+against 4.8-5.5 with best of 16 and 9.3-11.4 with best of 4 at temperature 1 (README, the Xeon).
+G writes ``T_N = 6`` points (ours since 2026-12-23; paper 001's five, ``--T_N 5``, cut the
+corner of the vertical-turn-right-hook: real strokes copied through five pixel-centred points
+score 5.8x the floor, through six 3.1x, every other type 1.5-2.8x): on the AMD machine of
+2026-12-23 the geometric mean 3.22 / 4.15 / 3.39 on seeds 0 / 3 / 4 against five points'
+4.49 / 3.94 / 5.33, FID <= 3x for 3 / 3 / 4 of the six types against 1 / 2 / 1 (README).
 
 Scale: the paper trains 5,000 to 18,000 epochs per stroke type (section III-B), 64,500 in all;
 the default here is a tenth of each but at least 800 (``epoch_scale = 0.1``, ``min_epochs =
 800``: 7,050 epochs in all, 0.11 of the paper's), which runs in about six minutes on two CPU cores
-(two worker processes, ``--workers``).
+of the Xeon with five points, ten with six on the AMD machine (two worker processes, ``--workers``).
 ``--epoch_scale 1 --min_epochs 1`` is the paper's schedule.
 
 Report (``out/``): ``report.md``; ``summary.csv`` (per type, for the generator kept by model
@@ -72,7 +77,7 @@ class StrokesGanConfig(StrokeStudyConfig):
     """Paper 001's study (with the settings both strokes studies share, :class:`StrokeStudyConfig`)."""
 
     Z: int = 128  # noise dimension (section II-C)
-    T_N: int = 5  # trajectory points (section II-C)
+    T_N: int = 6  # trajectory points; paper 001's are 5 (section II-C); 6 measured (README), --T_N 5 the paper's
     R_N: int = 20  # width levels (eq. 1)
     lr_g: float = 5e-4
     lr_d: float = 2e-4
@@ -89,7 +94,7 @@ class StrokesGanConfig(StrokeStudyConfig):
     out: str = "runs/strokes_gan"
 
     PAPER_TYPES: ClassVar[tuple[str, ...]] = PAPER_001_TYPES
-    PAPER: ClassVar[dict] = {**StrokeStudyConfig.PAPER, "entropy_bonus": 0.0, "d_arch": "mlp"}
+    PAPER: ClassVar[dict] = {**StrokeStudyConfig.PAPER, "entropy_bonus": 0.0, "d_arch": "mlp", "T_N": 5}
 
     def __post_init__(self):
         super().__post_init__()
