@@ -189,7 +189,8 @@ def test_study_runs_end_to_end_and_writes_its_report(bench, tmp_path, monkeypatc
     assert set(found["goals"]["horizontal"]) == {"fid_over_floor", "variety", "thickness"}
     assert {"G_last", "EMA_best_val", "kept"} <= set(found["selection"][0])
     assert found["cpu_seconds"] > 0
-    assert "KanjiVG" in (tmp_path / "report.md").read_text()
+    report = (tmp_path / "report.md").read_text()
+    assert "KanjiVG" in report and "G writes T_N = 6 points (paper 001: 5)" in report
 
 
 def test_d_pretrain_teaches_d_the_cloned_strokes_before_the_first_g_step(bench):

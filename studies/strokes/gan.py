@@ -151,6 +151,7 @@ def report(cfg: StrokesGanConfig, bench: StrokeBench, results: list[dict], wall:
         "# Paper 001: GAN calligraphy robot, basic strokes", "",
         f"Writer: `{cfg.writer}`{' (' + cfg.arm + ')' if cfg.writer == 'arm' else ''}; seed {cfg.seed}; "
         f"{total} epochs in all ({total / paper_total:.2f} of the paper's {paper_total}); batch N = {cfg.N}; "
+        f"G writes T_N = {cfg.T_N} points{' (paper 001: 5)' if cfg.T_N != 5 else ''}; "
         f"wall time {wall:.0f} s, CPU time {cpu:.0f} s.",
         lever_line(cfg), "",
         f"Real strokes: {cfg.per_type} per type ({len(bench.train.of(name0))} for D, "
