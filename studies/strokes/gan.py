@@ -114,6 +114,12 @@ class StrokesGanConfig(StrokeStudyConfig):
                         entropy_bonus=self.entropy_bonus, d_arch=self.d_arch, **self.levers())
 
 
+def paper_points(cfg: StrokesGanConfig) -> str:
+    """`` (paper 001: 5)`` where G writes another number of points than the paper's, else nothing."""
+    paper = cfg.PAPER["T_N"]
+    return f" (paper 001: {paper})" if cfg.T_N != paper else ""
+
+
 def robot_for(cfg: StrokesGanConfig):
     """The robot writing G's ``T_N`` points: the fast writer or the arm ``cfg.arm``."""
     return make_robot(cfg.writer, cfg.arm, probe_points=cfg.T_N)
@@ -151,7 +157,7 @@ def report(cfg: StrokesGanConfig, bench: StrokeBench, results: list[dict], wall:
         "# Paper 001: GAN calligraphy robot, basic strokes", "",
         f"Writer: `{cfg.writer}`{' (' + cfg.arm + ')' if cfg.writer == 'arm' else ''}; seed {cfg.seed}; "
         f"{total} epochs in all ({total / paper_total:.2f} of the paper's {paper_total}); batch N = {cfg.N}; "
-        f"G writes T_N = {cfg.T_N} points{' (paper 001: 5)' if cfg.T_N != 5 else ''}; "
+        f"G writes T_N = {cfg.T_N} points{paper_points(cfg)}; "
         f"wall time {wall:.0f} s, CPU time {cpu:.0f} s.",
         lever_line(cfg), "",
         f"Real strokes: {cfg.per_type} per type ({len(bench.train.of(name0))} for D, "
