@@ -10,6 +10,7 @@ classifier trained on 4,000 MNIST digits to about 98% held-out accuracy.
 """
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import os
 from pathlib import Path
@@ -138,19 +139,36 @@ def cached_module(path: Path, empty, train) -> torch.nn.Module:
     left-falling stroke's floor read 4.84 against 4.74), and a
     training that reseeds torch would leave a first run (which trains) on another random
     stream than the runs after it (which load).  Either would make a study's numbers depend on
-    what filled the cache."""
-    if path.exists():
-        model = empty()
-        try:
-            model.load_state_dict(torch.load(path, weights_only=True))
-            return model.eval()
-        except Exception:  # a stale or truncated cache entry: retrain and overwrite
-            pass
-    model = trained_alone(train)
+    what filled the cache.
+
+    Two processes that want the same judge at once (two studies, two test workers) train it
+    once: the second waits on the entry's lock file and then loads the first one's weights."""
+    model = _load_cached(path, empty)
+    if model is not None:
+        return model
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(f".tmp{os.getpid()}")
-    torch.save(model.state_dict(), tmp)
-    os.replace(tmp, path)
+    with open(path.with_name(path.name + ".lock"), "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes (or the process dies)
+        model = _load_cached(path, empty)  # trained by whoever held the lock before us
+        if model is not None:
+            return model
+        model = trained_alone(train)
+        tmp = path.with_suffix(f".tmp{os.getpid()}")
+        torch.save(model.state_dict(), tmp)
+        os.replace(tmp, path)
+    return model.eval()
+
+
+def _load_cached(path: Path, empty) -> torch.nn.Module | None:
+    """``empty()`` with the weights at ``path``, or None where there are none (or they are stale
+    or truncated: the caller retrains and overwrites them)."""
+    if not path.exists():
+        return None
+    model = empty()
+    try:
+        model.load_state_dict(torch.load(path, weights_only=True))
+    except Exception:
+        return None
     return model.eval()
 
 

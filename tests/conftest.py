@@ -27,3 +27,12 @@ def mnist():
 @pytest.fixture
 def rng():
     return np.random.default_rng(1234)
+
+
+def pytest_collection_modifyitems(config, items):
+    """Under pytest-xdist (``-n``, ``--dist loadgroup``; pyproject's addopts) a test file runs on
+    one worker, so its module fixtures are built once; files that start a local Ray cluster
+    share the group ``ray`` (their own ``pytestmark``), so two clusters never start at once."""
+    for item in items:
+        if item.get_closest_marker("xdist_group") is None:
+            item.add_marker(pytest.mark.xdist_group(item.path.name))

@@ -42,3 +42,38 @@ def test_cached_judge_is_the_same_on_any_thread_count_and_leaves_the_callers_sta
     # and the judge read back from the cache is the one trained
     again = _judge(tmp_path, "two", monkeypatch, images, labels).state_dict()
     assert all(torch.equal(again[k], a[k]) for k in a)
+
+
+def _want_the_judge(path, log, out):
+    """One process asking the cache for a judge whose training is slow and says when it runs."""
+    import time
+
+    from sim.classifier import cached_module
+
+    def train():
+        with open(log, "a") as fh:
+            fh.write("trained\n")
+        time.sleep(1.0)  # long enough that the other process asks while this one trains
+        torch.manual_seed(0)
+        return torch.nn.Linear(3, 2)
+
+    torch.save(cached_module(path, lambda: torch.nn.Linear(3, 2), train).state_dict(), out)
+
+
+def test_two_processes_that_want_one_judge_at_once_train_it_once(tmp_path):
+    """Two studies (or two test workers) starting together: the second waits for the first's
+    judge and loads it, instead of training its own copy beside it."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    path, log = tmp_path / "cache" / "probe.pt", tmp_path / "log.txt"
+    procs = [ctx.Process(target=_want_the_judge, args=(path, log, tmp_path / f"out{i}.pt")) for i in range(2)]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join(60)
+        assert p.exitcode == 0
+    assert log.read_text() == "trained\n"
+    a, b = (torch.load(tmp_path / f"out{i}.pt", weights_only=True) for i in range(2))
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert not list(path.parent.glob("*.tmp*"))

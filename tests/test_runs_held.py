@@ -17,6 +17,9 @@ import pytest
 
 from sim.files import Lock, Locked, write_atomic
 
+# a local Ray cluster: never two at once on one machine (test workers share this file's group, conftest)
+pytestmark = pytest.mark.xdist_group("ray")
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 

@@ -14,6 +14,9 @@ from studies.ten_users.cli import main, run_study
 from studies.ten_users.config import StudyConfig
 from studies.ten_users.plan import GroupJob
 
+# a local Ray cluster: never two at once on one machine (test workers share this file's group, conftest)
+pytestmark = pytest.mark.xdist_group("ray")
+
 REDUCED = dict(users="Ada,Ben", numerals="1", seeds="0,1", samples=32, groups=2, efficiency_users=0,
                permutations=100, progress=False)
 HITL = HitlConfig(T=12, H=4, S=2, K=4, N=16, d_batch=8, h_steps=2)

@@ -1,7 +1,7 @@
 """Arm writer throughput (target: >= 250 numerals/s per core with the kinematic arm; the
 dynamic arm, with dynamics and the brush, beside it in one run).
 
-    python -m pytest tests/benchmarks/test_bench_arm.py -m benchmark -s
+    python -m pytest tests/benchmarks/test_bench_arm.py -m benchmark -n 0 -s
 
 One arm in this process (each of the three arms), and a ``MultiSyncCollector`` with two arm
 workers (one pybullet arm per worker process) feeding batches of ``WritingEnv(writer="arm")``.

@@ -1,6 +1,6 @@
 """Fast writer throughput (target: >= 50,000 numerals/s per core at 28x28 output).
 
-    python -m pytest tests/benchmarks/test_bench_fast_writer.py -m benchmark
+    python -m pytest tests/benchmarks/test_bench_fast_writer.py -m benchmark -n 0
 
 Timed in CPU time and held against the reference op of ``speed.py`` (the target is for one
 core of DESIGN.md's machine, scaled by the reference speed measured in the same run).

@@ -1,7 +1,7 @@
 """The learner's hot parts against their arithmetic floor (``studies.bench.floor``), measured
 in the same process, in CPU time: a regression in any of them shows as a ratio.
 
-    python -m pytest tests/benchmarks/test_bench_learner.py -m benchmark -s
+    python -m pytest tests/benchmarks/test_bench_learner.py -m benchmark -n 0 -s
 
 Each bound is the ratio this code reached here (noted beside it, best round, 2-core Xeon with
 AVX-512, with three other jobs on the two cores) with room; the

@@ -1,6 +1,6 @@
 """Oracle users' throughput (target: >= 2,000 answers/s including legibility classification).
 
-    python -m pytest tests/benchmarks/test_bench_oracles.py -m benchmark -s
+    python -m pytest tests/benchmarks/test_bench_oracles.py -m benchmark -n 0 -s
 
 Every round judges fresh images (new trajectories through the fast writer), so neither the
 perception cache nor the in-batch deduplication of identical images helps.  Timed in CPU time
