@@ -1,5 +1,6 @@
 """Paper 001's GAN calligraphy robot: networks, sampling, policy gradient, reduced training."""
 import argparse
+import copy
 import json
 import subprocess
 import sys
@@ -239,3 +240,47 @@ def test_the_convolutional_discriminator_is_an_option_and_the_paper_keeps_the_ml
         study.StrokesGanConfig(d_arch="resnet")
     with pytest.raises(ValueError, match="d_arch"):
         GanHyper(d_arch="resnet")
+
+
+def test_policy_kl_is_the_softmaxes_kl_summed_over_the_points():
+    """KL(G(z) || G_ref(z)) of eqs. 2-3's softmaxes, in closed form: against a uniform reference
+    each point contributes log K - H(p), and a policy against itself 0."""
+    pos = torch.zeros(2, 5, 784)
+    pos[:, :, 100] = 6.0
+    wid = torch.zeros(2, 5, 20)
+    wid[:, :, 3] = 4.0
+    uniform = (torch.zeros_like(pos), torch.zeros_like(wid))
+
+    def kl_to_uniform(peak, k):
+        p = np.full(k, 1.0)
+        p[0] = np.exp(peak)
+        p /= p.sum()
+        return np.log(k) + (p * np.log(p)).sum()
+
+    expected = 5 * (kl_to_uniform(6.0, 784) + kl_to_uniform(4.0, 20))
+    np.testing.assert_allclose(StrokeGAN.policy_kl((pos, wid), uniform).numpy(), [expected, expected], rtol=1e-5)
+    assert torch.allclose(StrokeGAN.policy_kl((pos, wid), (pos, wid)), torch.zeros(2), atol=1e-6)
+
+
+def test_kl_to_start_holds_g_near_its_start_while_the_reward_is_noise():
+    """A D at chance gives rewards that are noise; the normalised advantage and Adam make full
+    steps of it and walk G away from where it started.  The KL penalty holds G there."""
+    drift = {}
+    for weight in (0.0, 1.0):
+        gan = StrokeGAN(_write(), GanHyper(lr_g=5e-4, kl_to_start=weight), seed=2)
+        noise = torch.Generator().manual_seed(9)
+        gan.write_strokes = lambda traj: Written(traj, np.zeros((len(traj), 1, 28, 28), np.float32), traj)
+        gan.reward = lambda imgs: torch.rand(len(imgs), generator=noise)
+        start = gan.start_policy() if weight else copy.deepcopy(gan.G)
+        for _ in range(150):
+            gan.g_step()
+        z = gan.noise(256, torch.Generator().manual_seed(3))
+        with torch.no_grad():
+            drift[weight] = float(StrokeGAN.policy_kl(gan.G(z), start(z)).mean())
+    assert drift[1.0] < 0.3 * drift[0.0], drift  # measured 0.09 against 0.45
+    assert study.StrokesGanConfig(paper=True, kl_to_start=1.0).kl_to_start == 0.0
+    with pytest.raises(study.ConfigError, match="kl_to_start"):
+        study.StrokesGanConfig(kl_to_start=-1.0)
+    from studies.strokes import lstm as lstm_study
+    with pytest.raises(study.ConfigError, match="kl_to_start is the GAN's"):
+        lstm_study.StrokesLstmConfig(kl_to_start=0.5)

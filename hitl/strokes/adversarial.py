@@ -27,6 +27,12 @@ their own defaults from measurements, see the README):
   (:func:`start_reward`), which D, seeing only the finished image, cannot give;
 * ``ema``: an exponential moving average of G's weights (Yazici et al. 2019), an evaluation-time
   generator that does not take part in training;
+* ``kl_to_start``: a penalty on the divergence of G's policy from the G that Algorithm 1
+  started from (the cloned G after :meth:`AdversarialLearner.imitate`), ``KL(G(z) || G_0(z))``
+  in every g-step's loss: the KL control of RL fine-tuning from a pretrained policy (Jaques et
+  al. 2017, Ziegler et al. 2019).  While D is still at chance its rewards are noise, and Adam
+  turns that noise into full-size steps that walk G off its cloned strokes; the penalty holds
+  G's softmaxes near the cloned ones unless D's reward pays for leaving them;
 * :meth:`AdversarialLearner.imitate`: behaviour cloning before Algorithm 1, maximum likelihood
   of demonstrations (the real training strokes resampled to the learner's points) under G's
   policy, the pre-training of SeqGAN (Yu et al. 2017) and of GAIL with BC (Jena et al. 2020);
@@ -91,15 +97,16 @@ class AdversarialHyper:
     imitation_samples: int = 1  # noise draws per demonstration, the best one's likelihood counts; 1 = plain MLE
     imitation_pool: int = 0  # noise draws shared by a batch's demonstrations, each takes its best; 0 = imitation_samples each
     imitation_reverse: float = 0.0  # with a pool: weight of each draw's likelihood of its best demonstration; 0 = none
+    kl_to_start: float = 0.0  # weight of KL(G || the G Algorithm 1 started from) in each g-step's loss; 0 = none
 
     def __post_init__(self):
         if self.baseline not in BASELINES:
             raise ValueError(f"unknown baseline {self.baseline!r}; choose one of {', '.join(BASELINES)}")
         self.check_positive("batch", "minibatch_dims", "diversity_k", "imitation_samples")
         if (self.minibatch_kernels < 0 or self.diversity < 0 or self.direction < 0 or self.imitation_weight < 0
-                or self.imitation_pool < 0 or self.imitation_reverse < 0):
-            raise ValueError("minibatch_kernels, diversity, direction, imitation_weight, imitation_pool and "
-                             "imitation_reverse must be >= 0")
+                or self.imitation_pool < 0 or self.imitation_reverse < 0 or self.kl_to_start < 0):
+            raise ValueError("minibatch_kernels, diversity, direction, imitation_weight, imitation_pool, "
+                             "imitation_reverse and kl_to_start must be >= 0")
         if self.imitation_reverse and not self.imitation_pool:
             raise ValueError("imitation_reverse weighs the pool's draws against the demonstrations: set imitation_pool")
         if not 0.0 <= self.ema < 1.0:
@@ -214,6 +221,7 @@ class AdversarialLearner:
             raise ValueError("the start reward (direction > 0) needs the type's human_start")
         self.human_start = None if human_start is None else np.asarray(human_start, np.float32)
         self.demos = None  # (count, demonstration_data) once :meth:`imitate` has seen demonstrations
+        self.G_start = None  # with kl_to_start: a frozen copy of G as the first g-step found it
 
     # ---------------------------------------------------------------- what a learner supplies
 
@@ -326,6 +334,13 @@ class AdversarialLearner:
         if self.hp.direction:
             total = total + self.hp.direction * standardise(start_reward(written.points, self.human_start))
         return total, r_d
+
+    def start_policy(self) -> nn.Module:
+        """The G Algorithm 1 started from (frozen at the first call: after :meth:`imitate`, the
+        cloned G), which ``kl_to_start`` holds G near."""
+        if self.G_start is None:
+            self.G_start = copy.deepcopy(self.G).requires_grad_(False)
+        return self.G_start
 
     def reinforce_loss(self, rewards: torch.Tensor, log_prob: torch.Tensor) -> torch.Tensor:
         """Minus the papers' policy-gradient objective: ``-mean(log_prob * advantage)``."""

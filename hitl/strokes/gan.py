@@ -246,7 +246,19 @@ class StrokeGAN(AdversarialLearner):
         loss = self.reinforce_loss(r, self._log_prob(s, pos_logits, wid_logits))  # minus eq. 7 (eqs. 8-10)
         if self.hp.entropy_bonus:  # the policy's entropy given z (the RL entropy bonus)
             loss = loss - self.hp.entropy_bonus * self._entropy(pos_logits, wid_logits).mean()
+        if self.hp.kl_to_start:  # KL control towards the G Algorithm 1 started from (the cloned G)
+            with torch.no_grad():
+                start = self.start_policy()(s.z)
+            loss = loss + self.hp.kl_to_start * self.policy_kl((pos_logits, wid_logits), start).mean()
         return self.ascend(loss, r_d)
+
+    @staticmethod
+    def policy_kl(logits, reference) -> torch.Tensor:
+        """``[B]``: ``KL(G(z) || G_ref(z))`` in nats, summed over the points' position and width
+        softmaxes (eqs. 2, 3; the points are independent given z, so their KLs add), from the
+        ``(position, width)`` logits of both."""
+        kl = lambda p, q: (F.softmax(p, -1) * (F.log_softmax(p, -1) - F.log_softmax(q, -1))).sum(-1)  # noqa: E731
+        return (kl(logits[0], reference[0]) + kl(logits[1], reference[1])).sum(-1)
 
     def fakes(self, n: int) -> torch.Tensor:
         """The d-step's fakes (Algorithm 1 lines 16-17, eq. 6): ``n`` fresh strokes."""

@@ -78,6 +78,9 @@ class LstmHyper(AdversarialHyper):
         if self.step_noise < 0:
             raise ValueError(f"step_noise must be >= 0; got {self.step_noise}")
         self.check_positive("hidden", "fc_hidden")
+        if self.kl_to_start:
+            raise ValueError("kl_to_start is the GAN's (its softmaxes given z have a closed-form KL); the LSTM's "
+                             "policy depends on the frames it writes, so it has none: use imitation_weight")
         if self.imitation_pool:  # each (noise, stroke) pair's likelihood is a run of the LSTM over the stroke's frames
             raise ValueError("imitation_pool is the GAN's (its points are independent given z, so one pass over a pool "
                              "scores every demonstration); the LSTM takes imitation_samples draws per demonstration")

@@ -19,7 +19,7 @@ from studies.strokes.training import SELECTIONS
 
 # the fields of hitl.strokes.adversarial.AdversarialHyper a study config sets under the same name
 LEVERS = ("minibatch_kernels", "minibatch_dims", "diversity", "diversity_k", "direction", "ema", "imitation_weight",
-          "imitation_samples", "imitation_pool", "imitation_reverse")
+          "imitation_samples", "imitation_pool", "imitation_reverse", "kl_to_start")
 
 
 @dataclass
@@ -49,6 +49,7 @@ class StrokeStudyConfig:
     imitation_samples: int = 1  # noise draws per demonstration, the best counts (best of many); 1 = plain MLE
     imitation_pool: int = 0  # noise draws shared by a batch's demonstrations, each its best (the GAN); 0 = imitation_samples
     imitation_reverse: float = 0.0  # with a pool: each of a batch of its draws also fits its best demonstration; 0 = none
+    kl_to_start: float = 0.0  # KL(G || the cloned G) in every g-step's loss (KL control; the GAN's); 0 = none
     d_pretrain: int = 0  # d-steps on the (cloned) G's strokes before Algorithm 1 (SeqGAN's pre-training of D); 0 = none
     select: str = "validation"  # which generator is kept: "validation" (lowest validation FID) or "final"
     select_variety: float = 0.7  # ... among those at least this varied on the validation split (0: FID alone)
@@ -71,7 +72,8 @@ class StrokeStudyConfig:
     # what ``paper`` sets (a study may add to it)
     PAPER: ClassVar[dict] = {"baseline": "none", "minibatch_kernels": 0, "diversity": 0.0, "direction": 0.0,
                              "ema": 0.0, "select": "final", "temperatures": "1", "imitation": 0,
-                             "imitation_weight": 0.0, "imitation_pool": 0, "imitation_reverse": 0.0, "d_pretrain": 0}
+                             "imitation_weight": 0.0, "imitation_pool": 0, "imitation_reverse": 0.0, "d_pretrain": 0,
+                             "kl_to_start": 0.0}
 
     def __post_init__(self):
         if self.paper:

@@ -62,7 +62,7 @@ def lever_line(cfg) -> str:
     return (f"Levers (0 = the paper): minibatch discrimination kernels {cfg.minibatch_kernels}, entropy reward "
             f"{cfg.diversity:g}, start reward {cfg.direction:g}, EMA decay {cfg.ema:g}; behaviour cloning "
             f"{cfg.imitation} steps ({search}, weight in every g-step {cfg.imitation_weight:g}), "
-            f"D pre-trained {cfg.d_pretrain} d-steps; baseline `{cfg.baseline}`; "
+            f"D pre-trained {cfg.d_pretrain} d-steps, KL to the cloned G {cfg.kl_to_start:g}; baseline `{cfg.baseline}`; "
             f"kept generator: `select = {cfg.select}` (`select_variety = {cfg.select_variety:g}`, `val_draws = "
             f"{cfg.val_draws}`, sampling "
             f"temperatures {', '.join(f'{t:g}' for t in cfg.temperature_list)}).")
