@@ -137,6 +137,8 @@ def test_config_file_and_command_line_override_defaults(tmp_path):
     # G writes six points (ours, measured: README); the paper's five are one option away
     assert default.T_N == 6 and default.hyper().T_N == 6 and GanHyper().T_N == 5
     assert study.StrokesGanConfig(paper=True).hyper().T_N == 5
+    assert default.kl_to_start == 1.0 and default.hyper().kl_to_start == 1.0  # KL control on (README)
+    assert study.StrokesGanConfig(paper=True).hyper().kl_to_start == 0.0
     assert study.StrokesGanConfig(T_N=5).hyper().T_N == 5
 
 
@@ -160,7 +162,7 @@ def test_same_seed_same_numbers(bench):
 def test_training_writes_strokes_of_the_target_type_and_fid_falls(bench, name):
     """Reduced Algorithm 1 (250 epochs at a higher learning rate than the study's default)."""
     cfg = study.StrokesGanConfig(types=name, epochs=250, lr_g=1e-3, checkpoints=2, n_eval=100, progress=False,
-                                 ema=0.0, imitation=0)  # G itself, no moving average, learning from scratch
+                                 ema=0.0, imitation=0, kl_to_start=0.0)  # G itself, no average, from scratch
     r = study.train_type(cfg, bench, name, _write(cfg.T_N))
     first, last = r["checkpoints"][0], r["checkpoints"][-1]
     assert first["iteration"] == 0 and last["iteration"] == 250 and last["generator"] == "G"
@@ -271,6 +273,7 @@ def test_kl_to_start_holds_g_near_its_start_while_the_reward_is_noise():
         noise = torch.Generator().manual_seed(9)
         gan.write_strokes = lambda traj: Written(traj, np.zeros((len(traj), 1, 28, 28), np.float32), traj)
         gan.reward = lambda imgs: torch.rand(len(imgs), generator=noise)
+        gan.imitate(np.random.default_rng(0).uniform(1, 27, (8, 5, 3)), steps=0)  # G as it is: the "clone"
         start = gan.start_policy() if weight else copy.deepcopy(gan.G)
         for _ in range(150):
             gan.g_step()
@@ -281,6 +284,11 @@ def test_kl_to_start_holds_g_near_its_start_while_the_reward_is_noise():
     assert study.StrokesGanConfig(paper=True, kl_to_start=1.0).kl_to_start == 0.0
     with pytest.raises(study.ConfigError, match="kl_to_start"):
         study.StrokesGanConfig(kl_to_start=-1.0)
+    with pytest.raises(study.ConfigError, match="imitation 0 clones none: set kl_to_start 0"):
+        study.StrokesGanConfig(imitation=0)
+    assert study.StrokesGanConfig(imitation=0, kl_to_start=0).kl_to_start == 0
+    with pytest.raises(RuntimeError, match="call imitate"):
+        StrokeGAN(_write(), GanHyper(kl_to_start=1.0), seed=0).start_policy()
     from studies.strokes import lstm as lstm_study
     with pytest.raises(study.ConfigError, match="kl_to_start is the GAN's"):
         lstm_study.StrokesLstmConfig(kl_to_start=0.5)

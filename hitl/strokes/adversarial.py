@@ -338,6 +338,8 @@ class AdversarialLearner:
     def start_policy(self) -> nn.Module:
         """The G Algorithm 1 started from (frozen at the first call: after :meth:`imitate`, the
         cloned G), which ``kl_to_start`` holds G near."""
+        if self.demos is None:
+            raise RuntimeError("kl_to_start > 0 holds G near its cloned self: call imitate(demos, steps) first")
         if self.G_start is None:
             self.G_start = copy.deepcopy(self.G).requires_grad_(False)
         return self.G_start

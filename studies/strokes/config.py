@@ -97,6 +97,9 @@ class StrokeStudyConfig:
             raise ConfigError(f"writer must be one of {', '.join(WRITERS)}; got {self.writer!r}")
         if self.d_pretrain < 0:
             raise ConfigError(f"d_pretrain must be >= 0 (d-steps before Algorithm 1); got {self.d_pretrain}")
+        if self.kl_to_start and not self.imitation:
+            raise ConfigError(f"kl_to_start holds G near the G cloned from the training strokes, and imitation 0 "
+                              f"clones none: set kl_to_start 0 too (got kl_to_start {self.kl_to_start:g})")
         if self.imitation < 0 or not self.imitation_lr > 0:
             raise ConfigError(f"imitation must be >= 0 and imitation_lr > 0; got {self.imitation}, {self.imitation_lr}")
         self.check_positive("N", "g_steps", "d_steps", "per_type", "checkpoints", "threads", "workers", "val_draws")

@@ -11,7 +11,7 @@ strokes are KanjiVG's, drawn with the project's brush (``sim.strokes``).  Before
 is cloned from the training strokes (``--imitation 1000 --imitation_pool 256``: each stroke's
 likelihood under the best of one pool of 256 noise draws the batch shares, ours, measured,
 README; ``--imitation_pool 0 --imitation_samples 16`` is the best of 16 draws of its own, the
-default before; ``--imitation 0`` is the paper's random start), and model selection also picks
+default before; ``--imitation 0 --kl_to_start 0`` is the paper's random start), and model selection also picks
 the softmaxes' sampling temperature (``--temperatures 1,0.5,0.25``; ``1`` samples as trained, as
 the paper does).  Together: the geometric-mean FID over the floor 3.8-4.2 on seeds 0, 3 and 4,
 against 4.8-5.5 with best of 16 and 9.3-11.4 with best of 4 at temperature 1 (README, the Xeon).
@@ -20,6 +20,11 @@ corner of the vertical-turn-right-hook: real strokes copied through five pixel-c
 score 5.8x the floor, through six 3.1x, every other type 1.5-2.8x): on the AMD machine of
 2026-12-23 the geometric mean 3.22 / 4.15 / 3.39 on seeds 0 / 3 / 4 against five points'
 4.49 / 3.94 / 5.33, FID <= 3x for 3 / 3 / 4 of the six types against 1 / 2 / 1 (README).
+Algorithm 1 then runs under a penalty on G's divergence from the cloned G (``--kl_to_start 1``,
+KL control, ours since 2026-12-23, second session; ``0`` lets Algorithm 1 walk G off its cloned
+strokes while D is still at chance): the geometric mean 3.18 / 3.58 / 3.14, the worst type (the
+short left-falling stroke) 5.9 / 9.1 / 4.1x against 6.8 / 11.3 / 7.2x, FID <= 3x for 3 / 2 / 3
+types (README).
 
 Scale: the paper trains 5,000 to 18,000 epochs per stroke type (section III-B), 64,500 in all;
 the default here is a tenth of each but at least 800 (``epoch_scale = 0.1``, ``min_epochs =
@@ -86,6 +91,7 @@ class StrokesGanConfig(StrokeStudyConfig):
     imitation: int = 1000  # behaviour cloning steps before Algorithm 1 (measured, README; 0 = paper)
     imitation_samples: int = 16  # best of 16 noise draws per demonstration (measured; 1 = plain maximum likelihood)
     imitation_pool: int = 256  # instead: each demonstration the best of one pool of 256 draws (measured; 0 = imitation_samples)
+    kl_to_start: float = 1.0  # KL(G || the cloned G) in every g-step's loss (measured, README; 0 = none, the paper's)
     temperatures: str = "1,0.5,0.25"  # softmax temperatures selection may pick (measured; "1" = as trained)
     epochs: int = 0  # per stroke type; 0 = the paper's epochs (section III-B) x epoch_scale,
     epoch_scale: float = 0.1  # but at least min_epochs
