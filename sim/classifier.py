@@ -10,8 +10,8 @@ classifier trained on 4,000 MNIST digits to about 98% held-out accuracy.
 """
 from __future__ import annotations
 
-import fcntl
 import hashlib
+import io
 import os
 from pathlib import Path
 
@@ -19,6 +19,8 @@ import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
+
+from sim.files import Lock, write_atomic
 
 
 class GlyphClassifier(nn.Module):
@@ -146,16 +148,14 @@ def cached_module(path: Path, empty, train) -> torch.nn.Module:
     model = _load_cached(path, empty)
     if model is not None:
         return model
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path.with_name(path.name + ".lock"), "a") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes (or the process dies)
+    with Lock(path.with_name(path.name + ".lock"), f"training the judge {path.name}", wait=True):
         model = _load_cached(path, empty)  # trained by whoever held the lock before us
         if model is not None:
             return model
         model = trained_alone(train)
-        tmp = path.with_suffix(f".tmp{os.getpid()}")
-        torch.save(model.state_dict(), tmp)
-        os.replace(tmp, path)
+        buffer = io.BytesIO()
+        torch.save(model.state_dict(), buffer)
+        write_atomic(path, buffer.getvalue())
     return model.eval()
 
 

@@ -98,11 +98,12 @@ class Lock:
 
     ``with Lock(path, what):`` or :meth:`acquire` / :meth:`release`.  The lock file says who
     holds it (what, pid, host, since when, the command), and a second :meth:`acquire` anywhere
-    raises :class:`Locked` with that line and ``advice``."""
+    raises :class:`Locked` with that line and ``advice``; with ``wait`` it waits for the holder
+    to release it instead (e.g. a second process that wants a cache entry the first is making)."""
 
     def __init__(self, path, what: str, subject: str | None = None,
-                 advice: str = "wait for it to finish, or stop it"):
-        self.path, self.what, self.advice = Path(path), what, advice
+                 advice: str = "wait for it to finish, or stop it", wait: bool = False):
+        self.path, self.what, self.advice, self.wait = Path(path), what, advice, wait
         self.subject = subject if subject is not None else str(self.path.parent)
         self.fd: int | None = None
 
@@ -115,7 +116,7 @@ class Lock:
         private_dir(self.path.parent)
         fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o600)
         try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            fcntl.flock(fd, fcntl.LOCK_EX if self.wait else fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             held_by = os.pread(fd, 4096, 0).decode("utf-8", "replace").strip() or "another process"
             os.close(fd)
