@@ -11,8 +11,8 @@ import torch
 import torch.nn.functional as F
 
 from hitl.strokes.adversarial import Written, advantage
-from hitl.strokes.gan import GanHyper, StrokeDiscriminator, StrokeGAN, StrokeGenerator, positions_to_xy, \
-    widths_to_pressure
+from hitl.strokes.gan import GanHyper, StrokeDiscriminator, StrokeGAN, StrokeGenerator, nearest_trajectory, \
+    positions_to_xy, widths_to_pressure
 from sim.fast_writer import FastWriter
 from studies.strokes import cli as strokes_cli
 from studies.strokes import gan as study
@@ -140,6 +140,26 @@ def test_config_file_and_command_line_override_defaults(tmp_path):
     assert default.kl_to_start == 1.0 and default.hyper().kl_to_start == 1.0  # KL control on (README)
     assert study.StrokesGanConfig(paper=True).hyper().kl_to_start == 0.0
     assert study.StrokesGanConfig(T_N=5).hyper().T_N == 5
+    # the vertical-turn-right-hook writes eight (measured: README), the others T_N; the paper none of ours
+    assert [default.hyper(n).T_N for n in default.type_list] == [6, 6, 6, 6, 6, 8]
+    assert default.subpixel == 3 and default.hyper("horizontal").subpixel == 3
+    assert default.temperature_list == (1.0, 0.25, 0.1)
+    paper = study.StrokesGanConfig(paper=True)
+    assert [paper.hyper(n).T_N for n in paper.type_list] == [5] * 6 and paper.hyper("horizontal").subpixel == 1
+
+
+def test_points_per_type_are_checked_before_any_work_and_reach_g():
+    cfg = study.StrokesGanConfig(T_N_types="horizontal:4,short left-falling:7", types="horizontal,right_falling")
+    assert cfg.points_for("horizontal") == 4 and cfg.points_for("short_left_falling") == 7
+    assert cfg.points_for("right_falling") == 6
+    assert study.paper_points(cfg) == " (the horizontal 4; paper 001: 5)"  # only the types it trains
+    assert study.paper_points(study.StrokesGanConfig(T_N=5, T_N_types="")) == ""
+    for spec, message in (("horizontal", "must look like 'stroke_type:k'"), ("horizontal:x", "must be an integer"),
+                          ("horizontal:0", "must be >= 1"), ("dot:3", "vertical_turn_right_hook")):
+        with pytest.raises(study.ConfigError, match=message):
+            study.StrokesGanConfig(T_N_types=spec)
+    with pytest.raises(SystemExit):
+        study.main(["--T_N_types", "horizontal:0"])
 
 
 def test_same_seed_same_numbers(bench):
@@ -147,14 +167,14 @@ def test_same_seed_same_numbers(bench):
               diversity=0.5, direction=0.5, ema=0.9, select="validation", imitation=30,
               imitation_weight=0.1)  # every lever on
     cfg = study.StrokesGanConfig(**kw)
-    a = study.train_type(cfg, bench, "right_falling", _write(cfg.T_N))
-    b = study.train_type(cfg, bench, "right_falling", _write(cfg.T_N))
+    a = study.train_type(cfg, bench, "right_falling", study.robot_for(cfg))
+    b = study.train_type(cfg, bench, "right_falling", study.robot_for(cfg))
     assert a["history"] == b["history"]
     assert [c["fid"] for c in a["checkpoints"]] == [c["fid"] for c in b["checkpoints"]]
     assert a["chosen"] == b["chosen"]
     np.testing.assert_array_equal(a["final"].images, b["final"].images)
     np.testing.assert_array_equal(a["kept"].points, b["kept"].points)
-    c = study.train_type(study.StrokesGanConfig(**{**kw, "seed": 1}), bench, "right_falling", _write(cfg.T_N))
+    c = study.train_type(study.StrokesGanConfig(**{**kw, "seed": 1}), bench, "right_falling", study.robot_for(cfg))
     assert c["history"]["d_loss"] != a["history"]["d_loss"]
 
 
@@ -163,7 +183,7 @@ def test_training_writes_strokes_of_the_target_type_and_fid_falls(bench, name):
     """Reduced Algorithm 1 (250 epochs at a higher learning rate than the study's default)."""
     cfg = study.StrokesGanConfig(types=name, epochs=250, lr_g=1e-3, checkpoints=2, n_eval=100, progress=False,
                                  ema=0.0, imitation=0, kl_to_start=0.0)  # G itself, no average, from scratch
-    r = study.train_type(cfg, bench, name, _write(cfg.T_N))
+    r = study.train_type(cfg, bench, name, study.robot_for(cfg))
     first, last = r["checkpoints"][0], r["checkpoints"][-1]
     assert first["iteration"] == 0 and last["iteration"] == 250 and last["generator"] == "G"
     assert first["accuracy"] < 0.35  # untrained: a random zigzag is no stroke type in particular
@@ -203,7 +223,7 @@ def test_d_pretrain_teaches_d_the_cloned_strokes_before_the_first_g_step(bench):
     for d_pretrain in (0, 60):
         cfg = study.StrokesGanConfig(types="right_falling", epochs=1, checkpoints=1, n_eval=30, progress=False,
                                      imitation=30, imitation_samples=4, d_pretrain=d_pretrain)
-        h = study.train_type(cfg, bench, "right_falling", _write(cfg.T_N))["history"]
+        h = study.train_type(cfg, bench, "right_falling", study.robot_for(cfg))["history"]
         gaps[d_pretrain] = h["d_real"][0] - h["d_fake"][0]
     assert abs(gaps[0]) < 0.05 and gaps[60] > 0.2, gaps
     assert study.StrokesGanConfig(paper=True, d_pretrain=100).d_pretrain == 0
@@ -292,3 +312,63 @@ def test_kl_to_start_holds_g_near_its_start_while_the_reward_is_noise():
     from studies.strokes import lstm as lstm_study
     with pytest.raises(study.ConfigError, match="kl_to_start is the GAN's"):
         lstm_study.StrokesLstmConfig(kl_to_start=0.5)
+
+
+def test_subpixel_cells_place_points_inside_their_pixel_exactly():
+    """With ``subpixel`` S a point is the centre of one of its pixel's S x S cells (row-major)."""
+    idx = torch.tensor([0, 14 * 28 + 3, 783])
+    cell = torch.tensor([0, 5, 8])  # S = 3: top-left; row 1, column 2; bottom-right
+    np.testing.assert_allclose(positions_to_xy(idx, cell, 3).numpy(),
+                               [[1 / 6, 1 / 6], [3 + 5 / 6, 14.5], [27 + 5 / 6, 27 + 5 / 6]], rtol=1e-6)
+    assert torch.equal(positions_to_xy(idx, cell, 1), positions_to_xy(idx))  # S = 1: eq. 2's centres
+    t = np.array([[[3.2, 27.99, 0.26], [-4.0, 30.0, 9.0], [14.5, 0.01, 2.5]]], np.float32)
+    np.testing.assert_allclose(nearest_trajectory(t, 20, 3)[0, :, :2],
+                               [[19 / 6, 27 + 5 / 6], [1 / 6, 27 + 5 / 6], [14.5, 1 / 6]], rtol=1e-6)
+    np.testing.assert_array_equal(nearest_trajectory(t, 20, 1), nearest_trajectory(t, 20))
+    with pytest.raises(ValueError, match="subpixel"):
+        GanHyper(subpixel=0)
+
+
+def test_subpixel_cells_are_a_third_softmax_in_sampling_log_prob_kl_and_cloning():
+    hp = GanHyper(subpixel=3)
+    g = StrokeGenerator(hp)
+    assert g.out.out_features == (784 + 20 + 9) * 5  # eq. 1 plus T_N softmaxes over 9 cells
+    assert [h.shape for h in g(torch.zeros(2, 128))] == [(2, 5, 784), (2, 5, 20), (2, 5, 9)]
+    gan = StrokeGAN(_write(), hp, seed=0)
+    with torch.no_grad():  # every point prefers pixel 100, width 3 and cell 7
+        gan.G.out.weight.zero_()
+        gan.G.out.bias.zero_()
+        gan.G.out.bias[torch.arange(5) * 784 + 100] = 6.0
+        gan.G.out.bias[784 * 5 + torch.arange(5) * 20 + 3] = 4.0
+        gan.G.out.bias[804 * 5 + torch.arange(5) * 9 + 7] = 3.0
+    s = gan.sample(2000)
+    assert (s.cells == 7).float().mean().item() == pytest.approx(np.exp(3) / (np.exp(3) + 8), abs=0.02)
+    np.testing.assert_allclose(s.trajectory[..., :2], positions_to_xy(s.positions, s.cells, 3).numpy())
+    pos, wid, cell = gan.G(s.z)
+    manual = sum(F.log_softmax(lg, -1).gather(-1, a[..., None]).squeeze(-1)
+                 for lg, a in ((pos, s.positions), (wid, s.widths), (cell, s.cells))).sum(-1)
+    torch.testing.assert_close(gan.log_prob(s), manual)  # the cells' probabilities join eq. 7's product
+    uniform = tuple(torch.zeros_like(h) for h in (pos, wid, cell))
+    with_cells = StrokeGAN.policy_kl((pos, wid, cell), uniform)
+    without = StrokeGAN.policy_kl((pos, wid), uniform[:2])
+    h_cell = -(F.softmax(cell, -1) * F.log_softmax(cell, -1)).sum(-1).sum(-1)
+    torch.testing.assert_close(with_cells - without, 5 * np.log(9) - h_cell)  # log K - H per cell softmax
+    # cloning's targets: the demonstrations' cells, and they write back to nearest_trajectory's points
+    demos = np.random.default_rng(1).uniform(-1, 29, (30, 5, 3)).astype(np.float32)
+    pos_t, wid_t, cell_t = gan.demonstration_data(demos)
+    near = nearest_trajectory(demos, 20, 3)
+    np.testing.assert_allclose(positions_to_xy(pos_t, cell_t, 3).numpy(), near[..., :2], rtol=1e-6)
+    np.testing.assert_allclose(widths_to_pressure(wid_t, 20).numpy(), near[..., 2], rtol=1e-6)
+    table = gan.demonstration_log_prob_table((pos_t, wid_t, cell_t), torch.arange(4), s.z[:3])
+    pairs = gan.demonstration_log_prob((pos_t, wid_t, cell_t), torch.arange(4).repeat(3), s.z[:3].repeat_interleave(4, 0))
+    torch.testing.assert_close(table, pairs.view(3, 4))
+
+
+def test_the_study_offers_subpixel_cells_and_the_paper_keeps_pixel_centres():
+    cfg = study.StrokesGanConfig(subpixel=3)
+    assert cfg.hyper().subpixel == 3
+    assert study.subpixel_words(cfg) == " on a 84x84 grid (a 3x3 cell of each pixel; paper 001: pixel centres)"
+    assert study.subpixel_words(study.StrokesGanConfig(subpixel=1)) == ""
+    assert study.StrokesGanConfig(subpixel=3, paper=True).hyper().subpixel == 1
+    with pytest.raises(study.ConfigError, match="subpixel"):
+        study.StrokesGanConfig(subpixel=0)

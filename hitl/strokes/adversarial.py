@@ -214,6 +214,7 @@ class AdversarialLearner:
         self.G = make_g()
         self.D = make_d(hp.minibatch_kernels, hp.minibatch_dims)
         kw = {"fused": True} if fused else {}  # fused: one kernel over all of G's parameters
+        self.adam_kw = kw  # behaviour cloning's optimiser too (:meth:`imitate`)
         self.opt_g = torch.optim.Adam(self.G.parameters(), lr=hp.lr_g, **kw)
         self.opt_d = torch.optim.Adam(self.D.parameters(), lr=hp.lr_d, betas=(0.5, 0.999), **kw)
         self.G_ema = copy.deepcopy(self.G).requires_grad_(False) if hp.ema > 0 else None
@@ -370,14 +371,15 @@ class AdversarialLearner:
 
     def imitate(self, demos: np.ndarray, steps: int, lr: float = 1e-3) -> dict:
         """Behaviour cloning (ours, not in the papers): ``steps`` Adam steps (its own optimiser,
-        learning rate ``lr``) on :meth:`demonstration_loss`; the moving average, if any, then
-        starts at the cloned G, and the demonstrations stay for ``imitation_weight``'s term.
+        fused where G's is, learning rate ``lr``) on :meth:`demonstration_loss`; the moving
+        average, if any, then starts at the cloned G, and the demonstrations stay for
+        ``imitation_weight``'s term.
         Returns the loss over the first and the last tenth of the steps (``steps`` may be 0)."""
         demos = np.asarray(demos, np.float32)
         if demos.ndim != 3 or demos.shape[-1] != 3 or len(demos) < 1:
             raise ValueError(f"demonstrations must be [N, points, 3]; got shape {demos.shape}")
         self.demos = (len(demos), self.demonstration_data(demos))
-        opt = torch.optim.Adam(self.G.parameters(), lr=lr)
+        opt = torch.optim.Adam(self.G.parameters(), lr=lr, **self.adam_kw)
         losses = []
         for _ in range(steps):
             loss = self.demonstration_loss()

@@ -5,7 +5,9 @@
   each of the ``T_N = 5`` trajectory points a softmax over the 784 pixel positions of the 28x28
   frame (eq. 2) and a softmax over ``R_N = 20`` width levels (eq. 3).
 * Sampling: each point's position and width are drawn from their softmaxes (Algorithm 1,
-  lines 6-11); position ``j`` is the centre of pixel ``(j // 28, j % 28)`` and width level
+  lines 6-11); position ``j`` is the centre of pixel ``(j // 28, j % 28)`` (with ``subpixel``
+  S > 1, ours: the centre of one of the pixel's S x S cells, drawn from a third softmax per
+  point, so that G can write between pixel centres) and width level
   ``i`` (0-based) presses the brush with pressure ``(i + 1) * 5 / R_N`` (eq. 11: the press depth
   ``tau`` comes from the sampled level).  The robot writes the five points in order, W(.) turns
   the board into a 28x28 image.
@@ -55,10 +57,11 @@ class GanHyper(AdversarialHyper):
     lr_d: float = 2e-4
     entropy_bonus: float = 0.0  # weight of the policy's softmax entropy given z in the loss; 0 = the paper
     d_arch: str = "mlp"  # D: "mlp" (784-128-1, section II-B) or "cnn" (paper 002's Figure 4 network)
+    subpixel: int = 1  # cells per pixel side each point also picks one of (a softmax over S^2; ours); 1 = eq. 2's pixel centres
 
     def __post_init__(self):
         super().__post_init__()
-        self.check_positive("Z", "T_N", "R_N", "d_hidden")
+        self.check_positive("Z", "T_N", "R_N", "d_hidden", "subpixel")
         if self.d_arch not in D_ARCHS:
             raise ValueError(f"d_arch must be one of {', '.join(D_ARCHS)}; got {self.d_arch!r}")
         if self.K != 784:
@@ -67,21 +70,24 @@ class GanHyper(AdversarialHyper):
 
 class StrokeGenerator(nn.Module):
     """G: z (Z) -> 128 T_N hidden -> logits of T_N position softmaxes (784) and width softmaxes
-    (R_N), eq. 1."""
+    (R_N), eq. 1; with ``subpixel`` S > 1 also T_N softmaxes over a pixel's S^2 cells (ours).
+    ``forward`` returns the heads in that order: ``(position, width)`` or ``(position, width,
+    cell)``, each ``[B, T_N, size]``."""
 
     def __init__(self, hp: GanHyper):
         super().__init__()
         self.hp = hp
+        self.sizes = (hp.K, hp.R_N) + ((hp.subpixel ** 2,) if hp.subpixel > 1 else ())
         self.hidden = nn.Linear(hp.Z, 128 * hp.T_N)
-        self.out = nn.Linear(128 * hp.T_N, hp.K * hp.T_N + hp.R_N * hp.T_N)  # eq. 1
+        self.out = nn.Linear(128 * hp.T_N, sum(self.sizes) * hp.T_N)  # eq. 1 (+ T_N S^2 cells)
 
-    def forward(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        h = F.relu(self.hidden(z))
-        o = self.out(h)
-        t = self.hp.T_N
-        pos = o[:, : self.hp.K * t].view(-1, t, self.hp.K)  # eq. 2 logits
-        wid = o[:, self.hp.K * t:].view(-1, t, self.hp.R_N)  # eq. 3 logits
-        return pos, wid
+    def forward(self, z: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        o = self.out(F.relu(self.hidden(z)))
+        t, heads, at = self.hp.T_N, [], 0
+        for size in self.sizes:  # eq. 2's position logits, eq. 3's width logits (, the cells')
+            heads.append(o[:, at:at + size * t].view(-1, t, size))
+            at += size * t
+        return tuple(heads)
 
 
 class StrokeDiscriminator(nn.Module):
@@ -99,9 +105,13 @@ class StrokeDiscriminator(nn.Module):
         return self.fc2(self.minibatch(F.leaky_relu(self.fc1(x.flatten(1)), 0.2))).squeeze(-1)
 
 
-def positions_to_xy(idx: torch.Tensor) -> torch.Tensor:
-    """Pixel index j of the 28x28 frame -> paper units (x, y) of its centre."""
-    return torch.stack([(idx % 28).float() + 0.5, (idx // 28).float() + 0.5], -1)
+def positions_to_xy(idx: torch.Tensor, cell: torch.Tensor | None = None, subpixel: int = 1) -> torch.Tensor:
+    """Pixel index j of the 28x28 frame -> paper units (x, y) of its centre; with ``subpixel``
+    S > 1, of the centre of its cell ``cell`` (row-major in the pixel's S x S cells)."""
+    if cell is None or subpixel == 1:
+        return torch.stack([(idx % 28).float() + 0.5, (idx // 28).float() + 0.5], -1)
+    return torch.stack([(idx % 28).float() + ((cell % subpixel).float() + 0.5) / subpixel,
+                        (idx // 28).float() + ((cell // subpixel).float() + 0.5) / subpixel], -1)
 
 
 def widths_to_pressure(level: torch.Tensor, r_n: int) -> torch.Tensor:
@@ -109,12 +119,12 @@ def widths_to_pressure(level: torch.Tensor, r_n: int) -> torch.Tensor:
     return (level.float() + 1.0) * (P_MAX / r_n)
 
 
-def nearest_trajectory(trajectory: np.ndarray, r_n: int) -> np.ndarray:
+def nearest_trajectory(trajectory: np.ndarray, r_n: int, subpixel: int = 1) -> np.ndarray:
     """The trajectory ``[..., 3]`` G can write nearest to ``trajectory``: each point moved to the
-    centre of its pixel (eq. 2's 784 positions) and its pressure to the nearest of the ``R_N``
-    width levels (eq. 3)."""
+    centre of its pixel (eq. 2's 784 positions; with ``subpixel`` S, of its pixel's S x S cell)
+    and its pressure to the nearest of the ``R_N`` width levels (eq. 3)."""
     t = np.asarray(trajectory, np.float32).copy()
-    t[..., :2] = np.clip(np.floor(t[..., :2]), 0, 27) + 0.5
+    t[..., :2] = (np.clip(np.floor(t[..., :2] * subpixel), 0, 28 * subpixel - 1) + 0.5) / subpixel
     level = np.clip(np.round(t[..., 2] * r_n / P_MAX) - 1, 0, r_n - 1)
     t[..., 2] = (level + 1) * (P_MAX / r_n)
     return t
@@ -137,7 +147,13 @@ class Sample:
     z: torch.Tensor  # [B, Z]
     positions: torch.Tensor  # [B, T_N] pixel indices
     widths: torch.Tensor  # [B, T_N] width levels
-    trajectory: np.ndarray  # [B, T_N, 3] (x, y, pressure) for the robot
+    trajectory: np.ndarray | None  # [B, T_N, 3] (x, y, pressure) for the robot
+    cells: torch.Tensor | None = None  # [B, T_N] sub-pixel cells (subpixel > 1)
+
+    @property
+    def actions(self) -> tuple[torch.Tensor, ...]:
+        """The choices in the order of G's heads: positions, widths (, cells)."""
+        return (self.positions, self.widths) + (() if self.cells is None else (self.cells,))
 
 
 class StrokeGAN(AdversarialLearner):
@@ -158,20 +174,21 @@ class StrokeGAN(AdversarialLearner):
         return torch.rand(n, self.hp.Z, generator=gen or self.gen) * 2 - 1
 
     def _draw(self, z: torch.Tensor, gen: torch.Generator | None = None, net: nn.Module | None = None,
-              temperature: float = 1.0) -> tuple[Sample, torch.Tensor, torch.Tensor]:
+              temperature: float = 1.0) -> tuple[Sample, tuple[torch.Tensor, ...]]:
         """Algorithm 1 lines 4-11: G's softmaxes (eqs. 2, 3) and a position and a width drawn
         from them for each point (inverse-CDF sampling with this learner's generator, or
-        ``gen``: evaluation draws its own numbers and leaves training's stream alone).  ``net``:
-        another generator of the same shape (G's moving average); ``temperature``: the
-        softmaxes' (:func:`sample_categorical`; training samples at 1, the paper's)."""
+        ``gen``: evaluation draws its own numbers and leaves training's stream alone), then,
+        with ``subpixel`` > 1, a cell of each point's pixel.  ``net``: another generator of the
+        same shape (G's moving average); ``temperature``: the softmaxes' (:func:`sample_categorical`;
+        training samples at 1, the paper's).  Returns the sample and G's logits (its heads)."""
         gen = gen or self.gen
-        pos_logits, wid_logits = (net or self.G)(z)
-        pos = sample_categorical(pos_logits.detach(), gen, temperature)
-        wid = sample_categorical(wid_logits.detach(), gen, temperature)
-        xy = positions_to_xy(pos)
+        logits = (net or self.G)(z)
+        pos, wid, *cell = [sample_categorical(lg.detach(), gen, temperature) for lg in logits]
+        cell = cell[0] if cell else None
+        xy = positions_to_xy(pos, cell, self.hp.subpixel)
         p = widths_to_pressure(wid, self.hp.R_N)
         traj = torch.cat([xy, p[..., None]], -1).numpy().astype(np.float32)
-        return Sample(z, pos, wid, traj), pos_logits, wid_logits
+        return Sample(z, pos, wid, traj, cell), logits
 
     @torch.no_grad()
     def sample(self, n: int, z: torch.Tensor | None = None, gen: torch.Generator | None = None,
@@ -180,19 +197,19 @@ class StrokeGAN(AdversarialLearner):
         return self._draw(self.noise(n, gen) if z is None else z, gen, net, temperature)[0]
 
     @staticmethod
-    def _log_prob(s: Sample, pos_logits: torch.Tensor, wid_logits: torch.Tensor) -> torch.Tensor:
-        lp = F.log_softmax(pos_logits, -1).gather(-1, s.positions[..., None]).squeeze(-1)
-        lw = F.log_softmax(wid_logits, -1).gather(-1, s.widths[..., None]).squeeze(-1)
-        return (lp + lw).sum(-1)
+    def _log_prob(s: Sample, logits: tuple[torch.Tensor, ...]) -> torch.Tensor:
+        return sum(F.log_softmax(lg, -1).gather(-1, a[..., None]).squeeze(-1)
+                   for lg, a in zip(logits, s.actions)).sum(-1)
 
     def log_prob(self, s: Sample) -> torch.Tensor:
-        """``log prod_i G(z)_i`` (eqs. 7, 9): log-probability of the sampled positions and widths."""
-        return self._log_prob(s, *self.G(s.z))
+        """``log prod_i G(z)_i`` (eqs. 7, 9): log-probability of the sampled positions and widths
+        (and cells)."""
+        return self._log_prob(s, self.G(s.z))
 
     @staticmethod
-    def _entropy(pos_logits: torch.Tensor, wid_logits: torch.Tensor) -> torch.Tensor:
+    def _entropy(logits: tuple[torch.Tensor, ...]) -> torch.Tensor:
         h = lambda lg: -(F.softmax(lg, -1) * F.log_softmax(lg, -1)).sum(-1)  # noqa: E731
-        return (h(pos_logits) + h(wid_logits)).sum(-1)
+        return sum(h(lg) for lg in logits).sum(-1)
 
     @torch.no_grad()
     def entropy_given_z(self, n: int = 256, net: nn.Module | None = None) -> float:
@@ -201,7 +218,7 @@ class StrokeGAN(AdversarialLearner):
         strokes differ across z: a G that writes one stroke for every z, but samples it
         loosely, scores high (variety across z is the studies' ``variety``)."""
         z = self.noise(n, torch_generator("entropy probe"))  # the same noise always, not the training stream
-        return float(self._entropy(*(net or self.G)(z)).mean())
+        return float(self._entropy((net or self.G)(z)).mean())
 
     def write_strokes(self, trajectory: np.ndarray) -> Written:
         """The robot writes ``trajectory`` ``[B, T_N, 3]``; its W(.) images and traced tip paths."""
@@ -213,52 +230,53 @@ class StrokeGAN(AdversarialLearner):
         """Points per stroke, T_N."""
         return self.hp.T_N
 
-    def demonstration_data(self, demos: np.ndarray):
-        """The demonstrations as G's choices: each point's pixel position and width level
-        (:func:`nearest_trajectory`)."""
+    def demonstration_data(self, demos: np.ndarray) -> tuple[torch.Tensor, ...]:
+        """The demonstrations as G's choices, in the order of its heads: each point's pixel
+        position and width level (and cell of its pixel) (:func:`nearest_trajectory`)."""
         if demos.shape[1] != self.hp.T_N:
             raise ValueError(f"demonstrations have {demos.shape[1]} points; this G writes T_N={self.hp.T_N}")
-        t = nearest_trajectory(demos, self.hp.R_N)
-        pos = np.floor(t[..., 1]).astype(np.int64) * 28 + np.floor(t[..., 0]).astype(np.int64)
+        s = self.hp.subpixel
+        t = nearest_trajectory(demos, self.hp.R_N, s)
+        fine = np.floor(t[..., :2] * s).astype(np.int64)  # [..., (x, y)] on the 28 S grid
+        pos = (fine[..., 1] // s) * 28 + fine[..., 0] // s
         level = np.round(t[..., 2] * self.hp.R_N / P_MAX).astype(np.int64) - 1
-        return torch.as_tensor(pos), torch.as_tensor(level)
+        cell = (fine[..., 1] % s) * s + fine[..., 0] % s
+        return tuple(torch.as_tensor(a) for a in (pos, level) + ((cell,) if s > 1 else ()))
 
     def demonstration_log_prob(self, data, idx: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
         """Eq. 7's log-probability of the demonstrated positions and widths given the noise z
         (G's points are independent given z: with one z per demonstration, maximum likelihood
         fits each point's marginal; the best of several z lets z carry the stroke's shape)."""
-        s = Sample(noise, data[0][idx], data[1][idx], None)
-        return self._log_prob(s, *self.G(noise))
+        s = Sample(noise, data[0][idx], data[1][idx], None, data[2][idx] if len(data) > 2 else None)
+        return self._log_prob(s, self.G(noise))
 
     def demonstration_log_prob_table(self, data, idx: torch.Tensor, pool: torch.Tensor) -> torch.Tensor:
         """Eq. 7's log-probability of every demonstration ``idx`` under every noise draw of
         ``pool``, ``[P, n]``: G's softmaxes for the pool once (points independent given z), then
         each demonstration's positions and widths looked up in them."""
-        pos_logits, wid_logits = self.G(pool)
-        lp, lw = F.log_softmax(pos_logits.float(), -1), F.log_softmax(wid_logits.float(), -1)
         point = torch.arange(self.hp.T_N)[None, :]  # [1, T_N] against the demonstrations' [n, T_N]
-        return (lp[:, point, data[0][idx]] + lw[:, point, data[1][idx]]).sum(-1)
+        return sum(F.log_softmax(lg.float(), -1)[:, point, a[idx]] for lg, a in zip(self.G(pool), data)).sum(-1)
 
     def g_step(self) -> dict:
         """One g-step (Algorithm 1 lines 4-13): sample, write, reward by D(W(G(z))), eq. 10 update."""
-        s, pos_logits, wid_logits = self._draw(self.noise(self.hp.batch))
+        s, logits = self._draw(self.noise(self.hp.batch))
         r, r_d = self.rewards(self.write_strokes(s.trajectory))
-        loss = self.reinforce_loss(r, self._log_prob(s, pos_logits, wid_logits))  # minus eq. 7 (eqs. 8-10)
+        loss = self.reinforce_loss(r, self._log_prob(s, logits))  # minus eq. 7 (eqs. 8-10)
         if self.hp.entropy_bonus:  # the policy's entropy given z (the RL entropy bonus)
-            loss = loss - self.hp.entropy_bonus * self._entropy(pos_logits, wid_logits).mean()
+            loss = loss - self.hp.entropy_bonus * self._entropy(logits).mean()
         if self.hp.kl_to_start:  # KL control towards the G Algorithm 1 started from (the cloned G)
             with torch.no_grad():
                 start = self.start_policy()(s.z)
-            loss = loss + self.hp.kl_to_start * self.policy_kl((pos_logits, wid_logits), start).mean()
+            loss = loss + self.hp.kl_to_start * self.policy_kl(logits, start).mean()
         return self.ascend(loss, r_d)
 
     @staticmethod
     def policy_kl(logits, reference) -> torch.Tensor:
         """``[B]``: ``KL(G(z) || G_ref(z))`` in nats, summed over the points' position and width
-        softmaxes (eqs. 2, 3; the points are independent given z, so their KLs add), from the
-        ``(position, width)`` logits of both."""
+        (and cell) softmaxes (eqs. 2, 3; the points and their factors are independent given z, so
+        their KLs add), from the heads' logits of both."""
         kl = lambda p, q: (F.softmax(p, -1) * (F.log_softmax(p, -1) - F.log_softmax(q, -1))).sum(-1)  # noqa: E731
-        return (kl(logits[0], reference[0]) + kl(logits[1], reference[1])).sum(-1)
+        return sum(kl(p, q) for p, q in zip(logits, reference)).sum(-1)
 
     def fakes(self, n: int) -> torch.Tensor:
         """The d-step's fakes (Algorithm 1 lines 16-17, eq. 6): ``n`` fresh strokes."""

@@ -13,7 +13,7 @@ from typing import ClassVar
 
 from hitl.strokes.adversarial import BASELINES, AdversarialHyper
 from sim.config import ConfigError, load_file, resolve
-from sim.strokes.types import StrokeTypeError, resolve_types
+from sim.strokes.types import STROKE_NAMES, StrokeTypeError, resolve_types, stroke_type
 from sim.writers import WRITERS
 from studies.strokes.training import SELECTIONS
 
@@ -144,6 +144,30 @@ def parse_temperatures(text) -> tuple[float, ...]:
         raise ConfigError(f"temperatures must be distinct numbers >= 0 that include 1 (the policy as trained); "
                           f"got {text!r}")
     return temps
+
+
+def parse_per_type(spec: str, what: str, every: bool = False) -> dict[str, int]:
+    """``"name:k,name:k"`` -> an integer ``what`` (loops, points) per stroke type, each >= 1;
+    ``every``: each of the seven types must be given (else the spec names only exceptions)."""
+    out = {}
+    for part in [p for p in str(spec).split(",") if p.strip()]:
+        if ":" not in part:
+            raise ConfigError(f"{what} entry {part!r} must look like 'stroke_type:k'")
+        name, k = part.rsplit(":", 1)
+        try:
+            kind = stroke_type(name)
+        except StrokeTypeError as exc:
+            raise ConfigError(str(exc)) from None
+        try:
+            out[kind.name] = int(k)
+        except ValueError:
+            raise ConfigError(f"{what} for {kind.name} must be an integer; got {k!r}") from None
+        if out[kind.name] < 1:
+            raise ConfigError(f"{what} for {kind.name} must be >= 1; got {k}")
+    missing = [n for n in STROKE_NAMES if n not in out]
+    if every and missing:
+        raise ConfigError(f"{what} spec lacks {', '.join(missing)}")
+    return out
 
 
 def load_config(cls, args, section: str):

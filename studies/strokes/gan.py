@@ -11,9 +11,9 @@ strokes are KanjiVG's, drawn with the project's brush (``sim.strokes``).  Before
 is cloned from the training strokes (``--imitation 1000 --imitation_pool 256``: each stroke's
 likelihood under the best of one pool of 256 noise draws the batch shares, ours, measured,
 README; ``--imitation_pool 0 --imitation_samples 16`` is the best of 16 draws of its own, the
-default before; ``--imitation 0 --kl_to_start 0`` is the paper's random start), and model selection also picks
-the softmaxes' sampling temperature (``--temperatures 1,0.5,0.25``; ``1`` samples as trained, as
-the paper does).  Together: the geometric-mean FID over the floor 3.8-4.2 on seeds 0, 3 and 4,
+default before; ``--imitation 0 --kl_to_start 0`` is the paper's random start), and model
+selection also picks the softmaxes' sampling temperature (``--temperatures 1,0.25,0.1`` since
+2026-12-23, third session, ``1,0.5,0.25`` before; ``1`` samples as trained, as the paper does).  Together: the geometric-mean FID over the floor 3.8-4.2 on seeds 0, 3 and 4,
 against 4.8-5.5 with best of 16 and 9.3-11.4 with best of 4 at temperature 1 (README, the Xeon).
 G writes ``T_N = 6`` points (ours since 2026-12-23; paper 001's five, ``--T_N 5``, cut the
 corner of the vertical-turn-right-hook: real strokes copied through five pixel-centred points
@@ -24,12 +24,18 @@ Algorithm 1 then runs under a penalty on G's divergence from the cloned G (``--k
 KL control, ours since 2026-12-23, second session; ``0`` lets Algorithm 1 walk G off its cloned
 strokes while D is still at chance): the geometric mean 3.18 / 3.58 / 3.14, the worst type (the
 short left-falling stroke) 5.9 / 9.1 / 4.1x against 6.8 / 11.3 / 7.2x, FID <= 3x for 3 / 2 / 3
-types (README).
+types (README).  Since 2026-12-23, third session (ours, measured, README): each point also picks
+one of its pixel's 3x3 cells (``--subpixel 3``; ``1``, eq. 2's pixel centres: real horizontal
+strokes copied through six pixel centres score 2.8x the floor, through cells of a third of a
+pixel 1.3x), the vertical-turn-right-hook writes eight points (``--T_N_types
+vertical_turn_right_hook:8``; copied through six points it scores 3.1-4.1x, through eight
+1.3-1.7x), and selection samples at temperatures 1, 0.25 and 0.1 (0.5 was never the better pick).
 
 Scale: the paper trains 5,000 to 18,000 epochs per stroke type (section III-B), 64,500 in all;
 the default here is a tenth of each but at least 800 (``epoch_scale = 0.1``, ``min_epochs =
 800``: 7,050 epochs in all, 0.11 of the paper's), which runs in about six minutes on two CPU cores
-of the Xeon with five points, ten with six on the AMD machine (two worker processes, ``--workers``).
+of the Xeon with five points, eleven on the AMD machine with the defaults of 2026-12-23, third
+session (two worker processes, ``--workers``).
 ``--epoch_scale 1 --min_epochs 1`` is the paper's schedule.
 
 Report (``out/``): ``report.md``; ``summary.csv`` (per type, for the generator kept by model
@@ -54,7 +60,7 @@ from sim.config import ConfigError
 from sim.strokes.types import PAPER_001_TYPES
 from studies.strokes.bench import StrokeBench
 from studies.strokes.cli import cli, run_stroke_study, type_line
-from studies.strokes.config import StrokeStudyConfig
+from studies.strokes.config import StrokeStudyConfig, parse_per_type
 from studies.strokes.report import (COLUMNS, FigureTitles, findings, kept_row, lever_line, mean_accuracy,
                                     save_common_figures, scores, write_report)
 from studies.strokes.training import make_robot, train_stroke_type
@@ -83,7 +89,9 @@ class StrokesGanConfig(StrokeStudyConfig):
 
     Z: int = 128  # noise dimension (section II-C)
     T_N: int = 6  # trajectory points; paper 001's are 5 (section II-C); 6 measured (README), --T_N 5 the paper's
+    T_N_types: str = "vertical_turn_right_hook:8"  # "type:points,...": where a type's points differ from T_N (measured)
     R_N: int = 20  # width levels (eq. 1)
+    subpixel: int = 3  # each point also picks one of its pixel's 3x3 cells (ours, measured, README); 1 = eq. 2's pixel centres
     lr_g: float = 5e-4
     lr_d: float = 2e-4
     entropy_bonus: float = 0.0  # weight of G's softmax entropy given z in the loss (the RL entropy bonus)
@@ -92,7 +100,7 @@ class StrokesGanConfig(StrokeStudyConfig):
     imitation_samples: int = 16  # best of 16 noise draws per demonstration (measured; 1 = plain maximum likelihood)
     imitation_pool: int = 256  # instead: each demonstration the best of one pool of 256 draws (measured; 0 = imitation_samples)
     kl_to_start: float = 1.0  # KL(G || the cloned G) in every g-step's loss (measured, README; 0 = none, the paper's)
-    temperatures: str = "1,0.5,0.25"  # softmax temperatures selection may pick (measured; "1" = as trained)
+    temperatures: str = "1,0.25,0.1"  # softmax temperatures selection may pick (measured, README; "1" = as trained)
     epochs: int = 0  # per stroke type; 0 = the paper's epochs (section III-B) x epoch_scale,
     epoch_scale: float = 0.1  # but at least min_epochs
     min_epochs: int = 800
@@ -100,11 +108,13 @@ class StrokesGanConfig(StrokeStudyConfig):
     out: str = "runs/strokes_gan"
 
     PAPER_TYPES: ClassVar[tuple[str, ...]] = PAPER_001_TYPES
-    PAPER: ClassVar[dict] = {**StrokeStudyConfig.PAPER, "entropy_bonus": 0.0, "d_arch": "mlp", "T_N": 5}
+    PAPER: ClassVar[dict] = {**StrokeStudyConfig.PAPER, "entropy_bonus": 0.0, "d_arch": "mlp", "T_N": 5,
+                             "T_N_types": "", "subpixel": 1}
 
     def __post_init__(self):
         super().__post_init__()
         self.check_positive("Z", "T_N", "R_N")
+        self.points_map = parse_per_type(self.T_N_types, "T_N_types")
         self.check_hyper()  # GanHyper's (d_arch, ...)
         if self.epochs < 0 or self.min_epochs < 1 or self.epoch_scale <= 0:
             raise ConfigError(f"epochs must be >= 0, min_epochs >= 1 and epoch_scale > 0; got {self.epochs}, "
@@ -115,33 +125,48 @@ class StrokesGanConfig(StrokeStudyConfig):
             return self.epochs
         return max(self.min_epochs, int(round(PAPER_EPOCHS.get(name, OTHER_EPOCHS) * self.epoch_scale)))
 
-    def hyper(self) -> GanHyper:
-        return GanHyper(Z=self.Z, T_N=self.T_N, R_N=self.R_N, lr_g=self.lr_g, lr_d=self.lr_d,
+    def points_for(self, name: str) -> int:
+        """G's points for the stroke type ``name``: ``T_N``, unless ``T_N_types`` names the type."""
+        return self.points_map.get(name, self.T_N)
+
+    def hyper(self, name: str | None = None) -> GanHyper:
+        """G's and D's settings for the stroke type ``name`` (its points; ``None``: ``T_N``)."""
+        return GanHyper(Z=self.Z, T_N=self.T_N if name is None else self.points_for(name), R_N=self.R_N,
+                        subpixel=self.subpixel, lr_g=self.lr_g, lr_d=self.lr_d,
                         entropy_bonus=self.entropy_bonus, d_arch=self.d_arch, **self.levers())
 
 
 def paper_points(cfg: StrokesGanConfig) -> str:
-    """`` (paper 001: 5)`` where G writes another number of points than the paper's, else nothing."""
+    """`` (the vertical_turn_right_hook 8; paper 001: 5)``: the types whose points differ from
+    ``T_N``, and the paper's count where G writes another, else nothing."""
     paper = cfg.PAPER["T_N"]
-    return f" (paper 001: {paper})" if cfg.T_N != paper else ""
+    own = [f"the {n} {k}" for n, k in cfg.points_map.items() if k != cfg.T_N and n in cfg.type_list]
+    parts = own + ([f"paper 001: {paper}"] if cfg.T_N != paper or own else [])
+    return f" ({'; '.join(parts)})" if parts else ""
+
+
+def subpixel_words(cfg: StrokesGanConfig) -> str:
+    """`` on a 84x84 grid (...)`` where G picks cells of pixels (``subpixel`` > 1), else nothing."""
+    s = cfg.subpixel
+    return f" on a {28 * s}x{28 * s} grid (a {s}x{s} cell of each pixel; paper 001: pixel centres)" if s > 1 else ""
 
 
 def robot_for(cfg: StrokesGanConfig):
     """The robot writing G's ``T_N`` points: the fast writer or the arm ``cfg.arm``."""
-    return make_robot(cfg.writer, cfg.arm, probe_points=cfg.T_N)
+    return make_robot(cfg.writer, cfg.arm, probe_points=cfg.points_for(cfg.type_list[0]))
 
 
 def train_type(cfg: StrokesGanConfig, bench: StrokeBench, name: str, robot, bar=None) -> dict:
     """Algorithm 1 of paper 001 for one stroke type, with evaluations at the checkpoints."""
     return train_stroke_type(cfg, bench, name,
-                             lambda seed: StrokeGAN(robot, cfg.hyper(), seed=seed, human_start=bench.human_starts[name]),
+                             lambda seed: StrokeGAN(robot, cfg.hyper(name), seed=seed, human_start=bench.human_starts[name]),
                              bar, measures=lambda gan, net: {"entropy_given_z": gan.entropy_given_z(net=net)})
 
 
 def summarise(cfg: StrokesGanConfig, bench: StrokeBench, results: list[dict]) -> list[dict]:
     return [{"stroke_type": r["name"], "epochs": r["epochs"], "paper_epochs": PAPER_EPOCHS.get(r["name"]),
-             **scores(cfg, bench, r, bench.rewritten_fid(r["name"], cfg.n_eval, cfg.T_N,
-                                                         lambda t: nearest_trajectory(t, cfg.R_N))),
+             **scores(cfg, bench, r, bench.rewritten_fid(r["name"], cfg.n_eval, cfg.points_for(r["name"]),
+                                                         lambda t: nearest_trajectory(t, cfg.R_N, cfg.subpixel))),
              "entropy_given_z": kept_row(r)["entropy_given_z"], "seconds": r["seconds"]}
             for r in results]
 
@@ -163,7 +188,7 @@ def report(cfg: StrokesGanConfig, bench: StrokeBench, results: list[dict], wall:
         "# Paper 001: GAN calligraphy robot, basic strokes", "",
         f"Writer: `{cfg.writer}`{' (' + cfg.arm + ')' if cfg.writer == 'arm' else ''}; seed {cfg.seed}; "
         f"{total} epochs in all ({total / paper_total:.2f} of the paper's {paper_total}); batch N = {cfg.N}; "
-        f"G writes T_N = {cfg.T_N} points{paper_points(cfg)}; "
+        f"G writes T_N = {cfg.T_N} points{paper_points(cfg)}{subpixel_words(cfg)}; "
         f"wall time {wall:.0f} s, CPU time {cpu:.0f} s.",
         lever_line(cfg), "",
         f"Real strokes: {cfg.per_type} per type ({len(bench.train.of(name0))} for D, "

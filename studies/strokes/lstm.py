@@ -53,10 +53,10 @@ import numpy as np
 from hitl.strokes.lstm import LstmHyper, StrokeLSTMGAN
 from sim.config import ConfigError
 from sim.strokes.loop_camera import LoopCamera
-from sim.strokes.types import PAPER_002_TYPES, STROKE_NAMES, StrokeTypeError, stroke_type
+from sim.strokes.types import PAPER_002_TYPES
 from studies.strokes.bench import StrokeBench
 from studies.strokes.cli import cli, run_stroke_study, type_line
-from studies.strokes.config import StrokeStudyConfig
+from studies.strokes.config import StrokeStudyConfig, parse_per_type
 from studies.strokes.report import (COLUMNS, STAGES, FigureTitles, findings, lever_line, mean_accuracy,
                                     pad_columns, save_common_figures, save_panels, scores, write_report)
 from studies.strokes.training import make_robot, train_stroke_type
@@ -72,25 +72,7 @@ DEFAULT_LOOPS = ",".join(f"{part.split(':')[0]}:8" for part in PAPER_LOOPS.split
 
 def parse_loops(spec: str) -> dict[str, int]:
     """``"name:k,name:k"`` -> loops per stroke type; every type must be given."""
-    out = {}
-    for part in [p for p in spec.split(",") if p.strip()]:
-        if ":" not in part:
-            raise ConfigError(f"loops entry {part!r} must look like 'stroke_type:k'")
-        name, k = part.rsplit(":", 1)
-        try:
-            kind = stroke_type(name)
-        except StrokeTypeError as exc:
-            raise ConfigError(str(exc)) from None
-        try:
-            out[kind.name] = int(k)
-        except ValueError:
-            raise ConfigError(f"loops for {kind.name} must be an integer; got {k!r}") from None
-        if out[kind.name] < 1:
-            raise ConfigError(f"loops for {kind.name} must be >= 1; got {k}")
-    missing = [n for n in STROKE_NAMES if n not in out]
-    if missing:
-        raise ConfigError(f"loops spec lacks {', '.join(missing)}")
-    return out
+    return parse_per_type(spec, "loops", every=True)
 
 
 @dataclass
