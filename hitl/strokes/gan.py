@@ -197,14 +197,14 @@ class StrokeGAN(AdversarialLearner):
         return self._draw(self.noise(n, gen) if z is None else z, gen, net, temperature)[0]
 
     @staticmethod
-    def _log_prob(s: Sample, logits: tuple[torch.Tensor, ...]) -> torch.Tensor:
+    def _log_prob(actions: tuple[torch.Tensor, ...], logits: tuple[torch.Tensor, ...]) -> torch.Tensor:
         return sum(F.log_softmax(lg, -1).gather(-1, a[..., None]).squeeze(-1)
-                   for lg, a in zip(logits, s.actions)).sum(-1)
+                   for lg, a in zip(logits, actions)).sum(-1)
 
     def log_prob(self, s: Sample) -> torch.Tensor:
         """``log prod_i G(z)_i`` (eqs. 7, 9): log-probability of the sampled positions and widths
         (and cells)."""
-        return self._log_prob(s, self.G(s.z))
+        return self._log_prob(s.actions, self.G(s.z))
 
     @staticmethod
     def _entropy(logits: tuple[torch.Tensor, ...]) -> torch.Tensor:
@@ -247,8 +247,7 @@ class StrokeGAN(AdversarialLearner):
         """Eq. 7's log-probability of the demonstrated positions and widths given the noise z
         (G's points are independent given z: with one z per demonstration, maximum likelihood
         fits each point's marginal; the best of several z lets z carry the stroke's shape)."""
-        s = Sample(noise, data[0][idx], data[1][idx], None, data[2][idx] if len(data) > 2 else None)
-        return self._log_prob(s, self.G(noise))
+        return self._log_prob(tuple(a[idx] for a in data), self.G(noise))
 
     def demonstration_log_prob_table(self, data, idx: torch.Tensor, pool: torch.Tensor) -> torch.Tensor:
         """Eq. 7's log-probability of every demonstration ``idx`` under every noise draw of
@@ -261,7 +260,7 @@ class StrokeGAN(AdversarialLearner):
         """One g-step (Algorithm 1 lines 4-13): sample, write, reward by D(W(G(z))), eq. 10 update."""
         s, logits = self._draw(self.noise(self.hp.batch))
         r, r_d = self.rewards(self.write_strokes(s.trajectory))
-        loss = self.reinforce_loss(r, self._log_prob(s, logits))  # minus eq. 7 (eqs. 8-10)
+        loss = self.reinforce_loss(r, self._log_prob(s.actions, logits))  # minus eq. 7 (eqs. 8-10)
         if self.hp.entropy_bonus:  # the policy's entropy given z (the RL entropy bonus)
             loss = loss - self.hp.entropy_bonus * self._entropy(logits).mean()
         if self.hp.kl_to_start:  # KL control towards the G Algorithm 1 started from (the cloned G)
