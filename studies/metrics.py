@@ -80,11 +80,12 @@ def mean_pairwise_distance(features: np.ndarray) -> float:
     return float(np.sqrt(d2[iu]).mean())
 
 
-def variety(written_features: np.ndarray, real_features: np.ndarray) -> float:
+def variety(written_features: np.ndarray, real_features: np.ndarray, allow_unequal: bool = False) -> float:
     """Variety of a written set relative to a reference set of equal count (real strokes, MNIST
     digits, the discriminator-only model's writing): ~1 for a set like the reference, 0 for a
-    collapsed generator (every sample the same)."""
-    if len(written_features) != len(real_features):
+    collapsed generator (every sample the same).  The mean over all pairs is unbiased for any
+    count of two or more; ``allow_unequal`` lets the counts differ (model selection's reference)."""
+    if len(written_features) != len(real_features) and not allow_unequal:
         raise ValueError(f"variety compares equal counts; got {len(written_features)} and {len(real_features)}")
     return mean_pairwise_distance(written_features) / mean_pairwise_distance(real_features)
 

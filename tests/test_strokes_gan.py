@@ -144,6 +144,8 @@ def test_config_file_and_command_line_override_defaults(tmp_path):
     assert [default.hyper(n).T_N for n in default.type_list] == [6, 6, 6, 6, 6, 8]
     assert default.subpixel == 3 and default.hyper("horizontal").subpixel == 3
     assert default.temperature_list == (1.0, 0.25, 0.1)
+    # the two left-falling strokes clone for 2,000 steps, the others 1,000 (measured: README)
+    assert [default.imitation_for(n) for n in default.type_list] == [1000, 2000, 1000, 1000, 2000, 1000]
     paper = study.StrokesGanConfig(paper=True)
     assert [paper.hyper(n).T_N for n in paper.type_list] == [5] * 6 and paper.hyper("horizontal").subpixel == 1
 
@@ -160,6 +162,21 @@ def test_points_per_type_are_checked_before_any_work_and_reach_g():
             study.StrokesGanConfig(T_N_types=spec)
     with pytest.raises(SystemExit):
         study.main(["--T_N_types", "horizontal:0"])
+
+
+def test_cloning_steps_per_type_are_checked_before_any_work_and_reach_the_cloning(bench):
+    """``imitation_types``: a type's own behaviour-cloning steps; the other types keep
+    ``imitation``, the paper and ``imitation`` 0 clone none, and a bad spec stops the study by name."""
+    cfg = study.StrokesGanConfig(types="horizontal,right_falling", epochs=2, checkpoints=1, n_eval=40,
+                                 imitation=4, imitation_types="right_falling:9", progress=False)
+    assert (cfg.imitation_for("right_falling"), cfg.imitation_for("horizontal")) == (9, 4)
+    steps = {n: study.train_type(cfg, bench, n, study.robot_for(cfg))["imitation"]["steps"] for n in cfg.type_list}
+    assert steps == {"horizontal": 4, "right_falling": 9}
+    assert "the right_falling 9" in study.lever_line(cfg)
+    assert study.StrokesGanConfig(paper=True, imitation_types="right_falling:9").imitation_for("right_falling") == 0
+    assert study.StrokesGanConfig(imitation=0, kl_to_start=0).imitation_for("short_left_falling") == 0  # none clones
+    with pytest.raises(SystemExit):
+        study.main(["--imitation_types", "right_falling:0"])
 
 
 def test_same_seed_same_numbers(bench):

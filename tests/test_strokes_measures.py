@@ -138,11 +138,14 @@ def test_selection_keeps_the_lowest_validation_fid_of_the_varied_or_the_last_gen
     assert none_varied.kept == 5  # no candidate is varied enough: the lowest FID of all, the first of a tie
 
 
-def test_model_selection_never_reads_the_held_out_split(bench):
+@pytest.mark.parametrize("reference", ["validation", "train+validation"])
+def test_model_selection_never_reads_the_held_out_split(bench, reference):
     """Train twice, the second time with every held-out image replaced by noise: the same
-    generator is kept (its epoch, kind and strokes), though every held-out score changed."""
+    generator is kept (its epoch, kind and strokes), though every held-out score changed; with
+    either selection reference (the validation split, or the training and validation strokes)."""
+    more = {"select_reference": reference, "val_strokes": 60} if reference != "validation" else {}
     cfg = gan_study.StrokesGanConfig(types="horizontal", epochs=40, checkpoints=4, n_eval=40, ema=0.9,
-                                     select="validation", progress=False, imitation=50)  # cloning reads train only
+                                     select="validation", progress=False, imitation=50, **more)  # cloning reads train only
     write = FastWriter(n_points=cfg.T_N).write
     a = gan_study.train_type(cfg, bench, "horizontal", write)
     t = bench.test
@@ -336,3 +339,50 @@ def test_validation_scores_are_the_mean_over_val_draws_sets_and_one_set_is_the_o
     assert three["fid"] == pytest.approx(np.mean([s["fid"] for s in sets]), rel=1e-12)
     assert three["variety"] == pytest.approx(np.mean([s["variety"] for s in sets]), rel=1e-12)
     assert len({s["fid"] for s in sets}) == 3  # three different sets of strokes
+
+
+def test_selection_against_training_and_validation_strokes_is_their_pooled_fid_and_variety(bench):
+    """``select_reference = "train+validation"``: FID and variety of any number of written strokes
+    against the training and validation strokes together (the same numbers as the metrics on the
+    concatenated features); the validation reference keeps its equal-count check."""
+    from studies.metrics import fid
+    from studies.strokes.bench import SELECTION_REFERENCES
+    name = "short_left_falling"
+    images = bench.train.of("long_left_falling").images[:70]  # any strokes will do
+    fw = bench.features(images)
+    pooled = np.concatenate([bench.features(bench.train.of(name).images),
+                             bench.features(bench.validation.of(name).images)])
+    assert len(pooled) == len(bench.train.of(name)) + bench.n_validation(name)
+    got = bench.validate(name, images, "train+validation")
+    assert got["fid"] == pytest.approx(fid(fw, pooled, allow_unequal=True), rel=1e-9)
+    assert got["variety"] == pytest.approx(variety(fw, pooled, allow_unequal=True), rel=1e-9)
+    # real strokes of the type score near the floor and near 1, another type far from both
+    own = bench.validate(name, bench.test.of(name).images[:70], "train+validation")
+    assert own["fid"] < got["fid"] / 3 and 0.85 < own["variety"] < 1.15
+    with pytest.raises(ValueError, match="validation compares"):
+        bench.validate(name, images, "validation")
+    with pytest.raises(ValueError, match="reference must be one of"):
+        bench.validate(name, images, "test")
+    assert "test" not in " ".join(SELECTION_REFERENCES)
+
+
+def test_variety_compares_unequal_counts_only_when_asked():
+    rng = np.random.default_rng(0)
+    a, b = rng.normal(size=(50, 8)), rng.normal(size=(400, 8))
+    with pytest.raises(ValueError, match="equal counts"):
+        variety(a, b)
+    assert variety(a, b, allow_unequal=True) == pytest.approx(1.0, abs=0.1)  # the same law
+    assert variety(np.zeros((50, 8)) + 1e-9 * rng.normal(size=(50, 8)), b, allow_unequal=True) < 1e-6
+
+
+@pytest.mark.parametrize("study", [gan_study.StrokesGanConfig, lstm_study.StrokesLstmConfig])
+def test_selection_settings_are_checked_by_name_before_any_work(study):
+    from sim.config import ConfigError
+    with pytest.raises(ConfigError, match="select_reference must be one of"):
+        study(select_reference="test", progress=False)
+    with pytest.raises(ConfigError, match="val_strokes"):
+        study(select_reference="train+validation", val_strokes=1, progress=False)
+    with pytest.raises(ConfigError, match="val_strokes"):
+        study(select_reference="validation", val_strokes=200, progress=False)
+    paper = study(select_reference="train+validation", val_strokes=200, paper=True, progress=False)
+    assert (paper.select_reference, paper.val_strokes) == ("validation", 0)

@@ -29,6 +29,8 @@ from studies.strokes.measures import direction_fraction, distinct, human_paths, 
 
 TEST_FRACTION = 0.25  # of each type's real strokes: held out for the reported FID
 VALIDATION_FRACTION = 0.125  # of each type's real strokes: model selection
+# the real strokes model selection may compare written strokes against (never the held-out ones)
+SELECTION_REFERENCES = ("validation", "train+validation")
 FLOOR_DRAWS = 30  # sets of training strokes the real floor (and the rewritten copies' FID) is the mean over
 
 
@@ -65,14 +67,20 @@ class StrokeBench:
         if n > small or n < 2:
             raise ConfigError(f"n_eval={n} must lie in 2..{small} (held-out real strokes per type)")
 
-    def validate(self, name: str, images: np.ndarray) -> dict:
-        """FID and variety of ``n_validation(name)`` written strokes against the validation real
-        strokes of ``name``: the numbers model selection reads (never the held-out part)."""
-        ref = self._features("validation", name)
-        if len(images) != len(ref):
+    def validate(self, name: str, images: np.ndarray, reference: str = "validation") -> dict:
+        """FID and variety of written strokes of ``name`` against the real strokes ``reference``
+        names (:data:`SELECTION_REFERENCES`): the numbers model selection reads, never the
+        held-out part.  ``"validation"`` compares as many written strokes as the validation split
+        holds (100 of 800); ``"train+validation"`` any number against the training and validation
+        strokes together (600 of 800: a 128-feature covariance estimated from 100 strokes is
+        singular, from 600 it is not)."""
+        if reference not in SELECTION_REFERENCES:
+            raise ValueError(f"reference must be one of {', '.join(SELECTION_REFERENCES)}; got {reference!r}")
+        ref = self._features(reference, name)
+        if reference == "validation" and len(images) != len(ref):
             raise ValueError(f"validation compares {len(ref)} written strokes of {name}; got {len(images)}")
         fw = self.features(images)
-        return {"fid": fid(fw, ref), "variety": variety(fw, ref)}
+        return {"fid": fid(fw, ref, allow_unequal=True), "variety": variety(fw, ref, allow_unequal=True)}
 
     def held_out(self, name: str, n: int, seed: int = 0) -> StrokeSet:
         """``n`` held-out real strokes of ``name``: all of them, or a fixed choice by ``seed``."""
@@ -110,9 +118,12 @@ class StrokeBench:
                 "direction": direction_fraction(written.points, self.human_paths[name])}
 
     def _features(self, part: str, name: str) -> np.ndarray:
+        """The judge's features of the real strokes of ``name`` in ``part`` (``"train"``,
+        ``"validation"``, or both, ``"train+validation"``; cached)."""
         key = (part, name)
         if key not in self._cache:
-            self._cache[key] = self.features(getattr(self, part).of(name).images)
+            self._cache[key] = (np.concatenate([self._features(p, name) for p in part.split("+")]) if "+" in part
+                                else self.features(getattr(self, part).of(name).images))
         return self._cache[key]
 
     def _reference(self, name: str, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:

@@ -15,6 +15,7 @@ from hitl.strokes.adversarial import BASELINES, AdversarialHyper
 from sim.config import ConfigError, load_file, resolve
 from sim.strokes.types import STROKE_NAMES, StrokeTypeError, resolve_types, stroke_type
 from sim.writers import WRITERS
+from studies.strokes.bench import SELECTION_REFERENCES
 from studies.strokes.training import SELECTIONS
 
 # the fields of hitl.strokes.adversarial.AdversarialHyper a study config sets under the same name
@@ -44,6 +45,7 @@ class StrokeStudyConfig:
     direction: float = 0.0  # weight of the start reward (brush lands where people start); 0 = D's only
     ema: float = 0.99  # decay of the moving average of G's weights (EMA, evaluated beside G); 0 = none
     imitation: int = 0  # steps of behaviour cloning on the training strokes before Algorithm 1; 0 = the papers
+    imitation_types: str = ""  # "type:steps,...": where a type's cloning steps differ from imitation (measured); "" = none
     imitation_lr: float = 1e-3  # its Adam learning rate
     imitation_weight: float = 0.0  # the demonstrations' likelihood kept in every g-step's loss; 0 = REINFORCE only
     imitation_samples: int = 1  # noise draws per demonstration, the best counts (best of many); 1 = plain MLE
@@ -54,6 +56,8 @@ class StrokeStudyConfig:
     select: str = "validation"  # which generator is kept: "validation" (lowest validation FID) or "final"
     select_variety: float = 0.7  # ... among those at least this varied on the validation split (0: FID alone)
     val_draws: int = 1  # sets of validation strokes each candidate writes; selection reads their mean FID and variety
+    select_reference: str = "validation"  # real strokes selection compares against: "validation" or "train+validation"
+    val_strokes: int = 0  # strokes each candidate writes per set for selection; 0 = as many as the validation split
     temperatures: str = "1"  # sampling temperatures selection may pick, comma-separated; "1" = the policy as trained
     per_type: int = 800  # real strokes per type (paper 001: "more than 500"): 500 train, 100 validation, 200 held out
     n_eval: int = 200  # strokes written per checkpoint for FID/KID/accuracy (= held-out per type)
@@ -71,7 +75,8 @@ class StrokeStudyConfig:
     PAPER_TYPES: ClassVar[tuple[str, ...]] = ()  # the study's paper's stroke types (each study sets them)
     # what ``paper`` sets (a study may add to it)
     PAPER: ClassVar[dict] = {"baseline": "none", "minibatch_kernels": 0, "diversity": 0.0, "direction": 0.0,
-                             "ema": 0.0, "select": "final", "temperatures": "1", "imitation": 0,
+                             "ema": 0.0, "select": "final", "temperatures": "1",
+                             "select_reference": "validation", "val_strokes": 0, "imitation": 0, "imitation_types": "",
                              "imitation_weight": 0.0, "imitation_pool": 0, "imitation_reverse": 0.0, "d_pretrain": 0,
                              "kl_to_start": 0.0}
 
@@ -86,6 +91,13 @@ class StrokeStudyConfig:
             raise ConfigError(str(exc)) from None
         if self.select not in SELECTIONS:
             raise ConfigError(f"select must be one of {', '.join(SELECTIONS)}; got {self.select!r}")
+        if self.select_reference not in SELECTION_REFERENCES:
+            raise ConfigError(f"select_reference must be one of {', '.join(SELECTION_REFERENCES)}; "
+                              f"got {self.select_reference!r}")
+        if self.val_strokes < 0 or self.val_strokes == 1 or (self.val_strokes and self.select_reference == "validation"):
+            raise ConfigError(f"val_strokes must be 0 (as many as the validation split) or >= 2, and 0 with "
+                              f"select_reference validation (its FID compares equal counts); got {self.val_strokes} "
+                              f"with {self.select_reference}")
         if self.baseline not in BASELINES:
             raise ConfigError(f"baseline must be one of {', '.join(BASELINES)}; got {self.baseline!r}")
         try:
@@ -102,6 +114,7 @@ class StrokeStudyConfig:
                               f"clones none: set kl_to_start 0 too (got kl_to_start {self.kl_to_start:g})")
         if self.imitation < 0 or not self.imitation_lr > 0:
             raise ConfigError(f"imitation must be >= 0 and imitation_lr > 0; got {self.imitation}, {self.imitation_lr}")
+        self.imitation_map = parse_per_type(self.imitation_types, "imitation_types")
         self.check_positive("N", "g_steps", "d_steps", "per_type", "checkpoints", "threads", "workers", "val_draws")
 
     def check_hyper(self) -> None:
@@ -120,6 +133,11 @@ class StrokeStudyConfig:
     def levers(self) -> dict:
         """The :class:`~hitl.strokes.adversarial.AdversarialHyper` settings this config holds."""
         return {k: getattr(self, k) for k in LEVERS} | {"batch": self.N, "baseline": self.baseline}
+
+    def imitation_for(self, name: str) -> int:
+        """Behaviour cloning steps of the stroke type ``name``: ``imitation``, unless
+        ``imitation_types`` names the type; none for any type with ``imitation`` 0 (the papers')."""
+        return self.imitation_map.get(name, self.imitation) if self.imitation else 0
 
     def epochs_for(self, name: str) -> int:
         """Epochs of the stroke type ``name`` (a study's config decides)."""

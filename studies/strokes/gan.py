@@ -30,6 +30,11 @@ strokes copied through six pixel centres score 2.8x the floor, through cells of 
 pixel 1.3x), the vertical-turn-right-hook writes eight points (``--T_N_types
 vertical_turn_right_hook:8``; copied through six points it scores 3.1-4.1x, through eight
 1.3-1.7x), and selection samples at temperatures 1, 0.25 and 0.1 (0.5 was never the better pick).
+Since 2026-12-24 the two left-falling strokes clone for 2,000 steps (``--imitation_types
+short_left_falling:2000,long_left_falling:2000``; ``""``: every type ``--imitation``'s 1,000):
+on seeds 0 / 3 / 4 / 1 / 2 the short one 3.74 / 2.56 / 4.25 / 3.43 / 3.08x the floor against
+5.76 / 4.04 / 5.13 / 4.90 / 9.67x, the long one 2.91 / 5.41 / 2.74 / 1.63 / 1.88x against 4.64
+/ 4.01 / 4.09 / 3.15 / 3.14x (README).
 
 Scale: the paper trains 5,000 to 18,000 epochs per stroke type (section III-B), 64,500 in all;
 the default here is a tenth of each but at least 800 (``epoch_scale = 0.1``, ``min_epochs =
@@ -99,6 +104,7 @@ class StrokesGanConfig(StrokeStudyConfig):
     imitation: int = 1000  # behaviour cloning steps before Algorithm 1 (measured, README; 0 = paper)
     imitation_samples: int = 16  # best of 16 noise draws per demonstration (measured; 1 = plain maximum likelihood)
     imitation_pool: int = 256  # instead: each demonstration the best of one pool of 256 draws (measured; 0 = imitation_samples)
+    imitation_types: str = "short_left_falling:2000,long_left_falling:2000"  # their own cloning steps (measured, README)
     kl_to_start: float = 1.0  # KL(G || the cloned G) in every g-step's loss (measured, README; 0 = none, the paper's)
     temperatures: str = "1,0.25,0.1"  # softmax temperatures selection may pick (measured, README; "1" = as trained)
     epochs: int = 0  # per stroke type; 0 = the paper's epochs (section III-B) x epoch_scale,

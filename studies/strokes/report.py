@@ -34,8 +34,9 @@ GOALS = {"fid_over_floor": 3.0, "variety": 0.7, "thickness_ratio": 0.7, "thickne
 COLUMNS = (
     "Every score is of the *kept* generator (`chosen_epoch`, `chosen_generator`: G or its moving average "
     "EMA, `chosen_temperature`: the sampling temperature it writes at, 1 as trained), chosen by the lowest "
-    "FID against the *validation* real strokes among the candidates (checkpoint, generator, temperature) whose "
-    "validation strokes are at least `select_variety` as varied as the real ones (the lowest of all when "
+    "FID against the real strokes `select_reference` names (`validation`: the validation split's; `train+validation`: "
+    "the training and validation strokes together; never the held-out ones) among the candidates (checkpoint, "
+    "generator, temperature) whose selection strokes are at least `select_variety` as varied as those real ones (the lowest of all when "
     "none is; the last epoch's at temperature 1 with `select = final`); the held-out real strokes below decide nothing.  `fid`: FID of `n_eval` written "
     "against as many held-out real strokes of the type in the judge's feature space (lower is better; "
     "`fid_start`, before the first adversarial step (untrained, or after behaviour cloning with `imitation` > 0, whose loss over its first and last tenth of steps is `imitation_loss_first` / `imitation_loss_last`), and `fid_last_epoch` beside it); `fid_real_vs_real`: real against real, the floor (the mean FID of " f"{FLOOR_DRAWS} fixed sets of as many training strokes against the same held-out ones; one set's is a noisy estimate); "
@@ -55,16 +56,23 @@ COLUMNS = (
     "the last 5% of epochs.")
 
 
+def cloning_exceptions(cfg) -> str:
+    """`` (the long_left_falling 2000)``: the study's types whose cloning steps differ from ``imitation``."""
+    own = [f"the {n} {k}" for n, k in cfg.imitation_map.items() if k != cfg.imitation and n in cfg.type_list
+           and cfg.imitation]  # with imitation 0 no type clones
+    return f" ({'; '.join(own)})" if own else ""
+
+
 def lever_line(cfg) -> str:
     """The report's line on the levers of ours and the model selection."""
     search = (f"each demonstration the best of a pool of {cfg.imitation_pool} draws, reverse weight "
               f"{cfg.imitation_reverse:g}" if cfg.imitation_pool else f"best of {cfg.imitation_samples}")
     return (f"Levers (0 = the paper): minibatch discrimination kernels {cfg.minibatch_kernels}, entropy reward "
             f"{cfg.diversity:g}, start reward {cfg.direction:g}, EMA decay {cfg.ema:g}; behaviour cloning "
-            f"{cfg.imitation} steps ({search}, weight in every g-step {cfg.imitation_weight:g}), "
+            f"{cfg.imitation} steps{cloning_exceptions(cfg)} ({search}, weight in every g-step {cfg.imitation_weight:g}), "
             f"D pre-trained {cfg.d_pretrain} d-steps, KL to the cloned G {cfg.kl_to_start:g}; baseline `{cfg.baseline}`; "
-            f"kept generator: `select = {cfg.select}` (`select_variety = {cfg.select_variety:g}`, `val_draws = "
-            f"{cfg.val_draws}`, sampling "
+            f"kept generator: `select = {cfg.select}` (`select_reference = {cfg.select_reference}`, `val_strokes = "
+            f"{cfg.val_strokes}`, `select_variety = {cfg.select_variety:g}`, `val_draws = {cfg.val_draws}`, sampling "
             f"temperatures {', '.join(f'{t:g}' for t in cfg.temperature_list)}).")
 
 

@@ -129,16 +129,17 @@ class Selection:
 
 
 def validation_scores(cfg, bench: StrokeBench, name: str, learner, net, temperature: float) -> dict:
-    """A candidate's validation FID and variety (:meth:`StrokeBench.validate`), the means over
-    ``cfg.val_draws`` sets of strokes it writes (each of the validation split's size, every
-    checkpoint drawing the same noise: stream ``"validation"``, then ``("validation", k)``).
-    One set's FID is noisy at 100 strokes, and the lowest of many noisy candidates is picked
-    for its luck as much as for its strokes; more sets average that luck out."""
-    draws = []
+    """A candidate's validation FID and variety (:meth:`StrokeBench.validate` against
+    ``cfg.select_reference``'s real strokes), the means over ``cfg.val_draws`` sets of strokes it
+    writes (each ``cfg.val_strokes`` strokes, 0: the validation split's size; every checkpoint
+    drawing the same noise: stream ``"validation"``, then ``("validation", k)``).  One set's FID
+    is noisy at 100 strokes, and the lowest of many noisy candidates is picked for its luck as
+    much as for its strokes; more sets, more strokes or more real strokes average that luck out."""
+    draws, n = [], cfg.val_strokes or bench.n_validation(name)
     for k in range(cfg.val_draws):
         gen = torch_generator(cfg.seed, name, "validation", *((k,) if k else ()))
-        draws.append(bench.validate(name, learner.generate(bench.n_validation(name), net=net,
-                                                           temperature=temperature, gen=gen).images))
+        draws.append(bench.validate(name, learner.generate(n, net=net, temperature=temperature, gen=gen).images,
+                                    cfg.select_reference))
     return {key: float(np.mean([d[key] for d in draws])) for key in ("fid", "variety")}
 
 
@@ -162,9 +163,10 @@ def train_stroke_type(cfg, bench: StrokeBench, name: str, make_learner, bar=None
     kind at each stage (``stages``) and ``final`` (the last epoch's), and ``reference``, the seed
     of the held-out strokes it was scored against."""
     learner = make_learner(stream_seed(cfg.seed, name, "learner"))
-    imitation = None  # behaviour cloning first (ours; cfg.imitation steps, 0 = the papers)
+    imitation = None  # behaviour cloning first (ours; cfg.imitation_for(name) steps, 0 = the papers)
     if cfg.imitation or cfg.imitation_weight:
-        imitation = learner.imitate(bench.demonstrations(name, learner.n_points), cfg.imitation, cfg.imitation_lr)
+        imitation = learner.imitate(bench.demonstrations(name, learner.n_points), cfg.imitation_for(name),
+                                    cfg.imitation_lr)
     real = torch.as_tensor(bench.real(name))
     pick = torch_generator(cfg.seed, name, "real batches")  # which real images each d-step sees
 
