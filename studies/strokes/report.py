@@ -58,8 +58,7 @@ COLUMNS = (
 
 def cloning_exceptions(cfg) -> str:
     """`` (the long_left_falling 2000)``: the study's types whose cloning steps differ from ``imitation``."""
-    own = [f"the {n} {k}" for n, k in cfg.imitation_map.items() if k != cfg.imitation and n in cfg.type_list
-           and cfg.imitation]  # with imitation 0 no type clones
+    own = [f"the {n} {cfg.imitation_for(n)}" for n in cfg.type_list if cfg.imitation_for(n) != cfg.imitation]
     return f" ({'; '.join(own)})" if own else ""
 
 
