@@ -144,8 +144,8 @@ def test_config_file_and_command_line_override_defaults(tmp_path):
     assert [default.hyper(n).T_N for n in default.type_list] == [6, 6, 6, 6, 6, 8]
     assert default.subpixel == 3 and default.hyper("horizontal").subpixel == 3
     assert default.temperature_list == (1.0, 0.25, 0.1)
-    # the two left-falling strokes clone for 2,000 steps, the others 1,000 (measured: README)
-    assert [default.imitation_for(n) for n in default.type_list] == [1000, 2000, 1000, 1000, 2000, 1000]
+    # the two left-falling and the right-falling strokes clone for 2,000 steps, the others 1,000 (measured: README)
+    assert [default.imitation_for(n) for n in default.type_list] == [1000, 2000, 1000, 2000, 2000, 1000]
     paper = study.StrokesGanConfig(paper=True)
     assert [paper.hyper(n).T_N for n in paper.type_list] == [5] * 6 and paper.hyper("horizontal").subpixel == 1
 
@@ -182,7 +182,7 @@ def test_cloning_steps_per_type_are_checked_before_any_work_and_reach_the_clonin
 def test_same_seed_same_numbers(bench):
     kw = dict(types="right_falling", epochs=6, checkpoints=2, n_eval=40, progress=False, minibatch_kernels=4,
               diversity=0.5, direction=0.5, ema=0.9, select="validation", imitation=30,
-              imitation_weight=0.1)  # every lever on
+              imitation_weight=0.1, imitation_types="")  # every lever on (and every type's 30 cloning steps)
     cfg = study.StrokesGanConfig(**kw)
     a = study.train_type(cfg, bench, "right_falling", study.robot_for(cfg))
     b = study.train_type(cfg, bench, "right_falling", study.robot_for(cfg))
@@ -214,7 +214,8 @@ def test_training_writes_strokes_of_the_target_type_and_fid_falls(bench, name):
 def test_study_runs_end_to_end_and_writes_its_report(bench, tmp_path, monkeypatch):
     monkeypatch.setattr(strokes_cli, "prepare", lambda *a, **k: bench)  # start_study reuses the bench
     cfg = study.StrokesGanConfig(types="horizontal,right_falling", epochs=8, checkpoints=2, n_eval=30,
-                                 out=str(tmp_path), progress=False, ema=0.9, select="validation", imitation=20)
+                                 out=str(tmp_path), progress=False, ema=0.9, select="validation", imitation=20,
+                                 imitation_types="")
     f = study.run_study(cfg)
     for name in ("report.md", "summary.csv", "checkpoints.csv", "history.csv", "stages.png", "discriminator.png",
                  "final_samples.png", "fid.png", "findings.json", "config.json"):
@@ -239,7 +240,7 @@ def test_d_pretrain_teaches_d_the_cloned_strokes_before_the_first_g_step(bench):
     gaps = {}
     for d_pretrain in (0, 60):
         cfg = study.StrokesGanConfig(types="right_falling", epochs=1, checkpoints=1, n_eval=30, progress=False,
-                                     imitation=30, imitation_samples=4, d_pretrain=d_pretrain)
+                                     imitation=30, imitation_types="", imitation_samples=4, d_pretrain=d_pretrain)
         h = study.train_type(cfg, bench, "right_falling", study.robot_for(cfg))["history"]
         gaps[d_pretrain] = h["d_real"][0] - h["d_fake"][0]
     assert abs(gaps[0]) < 0.05 and gaps[60] > 0.2, gaps
@@ -256,7 +257,7 @@ def test_two_worker_processes_give_the_numbers_of_one(bench, tmp_path, monkeypat
     for workers in (1, 2):
         cfg = study.StrokesGanConfig(types="horizontal,right_falling,short_left_falling", epochs=6, checkpoints=2,
                                      n_eval=30, out=str(tmp_path / f"w{workers}"), progress=workers == 2,
-                                     imitation=10, imitation_samples=4, workers=workers)
+                                     imitation=10, imitation_types="", imitation_samples=4, workers=workers)
         found.append(study.run_study(cfg))
     one, two = found
     assert [s["stroke_type"] for s in two["summary"]] == ["horizontal", "right_falling", "short_left_falling"]

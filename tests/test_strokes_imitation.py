@@ -73,6 +73,45 @@ def test_the_papers_algorithm_turns_imitation_off_and_bad_settings_are_named(cls
         cls(imitation=-1, progress=False)
     with pytest.raises(ConfigError, match="imitation_lr"):
         cls(imitation=10, imitation_lr=0.0, progress=False)
+    with pytest.raises(ConfigError, match="imitation_schedule must be one of constant, cosine; got 'linear'"):
+        cls(imitation=10, imitation_schedule="linear", progress=False)
+    assert cls(imitation_schedule="cosine", paper=True, progress=False).imitation_schedule == "constant"
+
+
+def test_cosine_schedule_anneals_from_lr_to_zero():
+    from hitl.strokes.adversarial import imitation_lr_factor
+    assert [imitation_lr_factor("constant", i, 4) for i in range(4)] == [1.0] * 4
+    np.testing.assert_allclose([imitation_lr_factor("cosine", i, 4) for i in range(5)],
+                               [1.0, (1 + 0.5 ** 0.5) / 2, 0.5, (1 - 0.5 ** 0.5) / 2, 0.0], atol=1e-12)
+    with pytest.raises(ValueError, match="schedule"):
+        imitation_lr_factor("step", 0, 4)
+
+
+def test_cosine_cloning_takes_the_learning_rate_its_factor_says():
+    """Each cloning step under ``"cosine"`` is the Adam step at lr times the factor: the same
+    weights as a hand-written loop setting that learning rate; ``"constant"`` differs from it."""
+    torch.set_num_threads(1)
+    demos = np.repeat(STROKE[None], 8, 0)
+
+    def cloned(schedule):
+        learner = StrokeGAN(make_robot("fast"), GanHyper(), seed=0)
+        learner.imitate(demos, steps=6, lr=3e-3, schedule=schedule)
+        return [p.detach().clone() for p in learner.G.parameters()]
+
+    by_hand = StrokeGAN(make_robot("fast"), GanHyper(), seed=0)
+    by_hand.demos = (len(demos), by_hand.demonstration_data(demos))
+    opt = torch.optim.Adam(by_hand.G.parameters(), lr=3e-3, **by_hand.adam_kw)
+    for step in range(6):
+        opt.param_groups[0]["lr"] = 3e-3 * 0.5 * (1 + np.cos(np.pi * step / 6))
+        loss = by_hand.demonstration_loss()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    cosine = cloned("cosine")
+    assert all(torch.equal(a, b) for a, b in zip(cosine, by_hand.G.parameters()))
+    assert not all(torch.equal(a, b) for a, b in zip(cosine, cloned("constant")))
+    with pytest.raises(ValueError, match="schedule must be one of constant, cosine"):
+        StrokeGAN(make_robot("fast"), GanHyper(), seed=0).imitate(demos, steps=2, schedule="warm")
 
 
 def test_demonstrations_come_from_the_training_split_only():

@@ -53,6 +53,7 @@ then :meth:`~AdversarialLearner.rewards`, :meth:`~AdversarialLearner.reinforce_l
 from __future__ import annotations
 
 import copy
+import math
 from dataclasses import dataclass
 from typing import Callable
 
@@ -77,6 +78,18 @@ def _native_bfloat16() -> bool:
 NATIVE_BFLOAT16 = _native_bfloat16()
 
 BASELINES = ("none", "mean", "normalised")
+IMITATION_SCHEDULES = ("constant", "cosine")
+
+
+def imitation_lr_factor(schedule: str, step: int, steps: int) -> float:
+    """The cloning learning rate's factor at ``step`` of ``steps``: 1 throughout (``"constant"``)
+    or cosine annealing without restarts (Loshchilov and Hutter 2017, eq. 5 with eta_min = 0 and
+    one period of ``steps``): ``(1 + cos(pi step / steps)) / 2``, 1 at the first step."""
+    if schedule == "constant":
+        return 1.0
+    if schedule == "cosine":
+        return 0.5 * (1.0 + math.cos(math.pi * step / steps))
+    raise ValueError(f"schedule must be one of {', '.join(IMITATION_SCHEDULES)}; got {schedule!r}")
 
 
 @dataclass
@@ -369,19 +382,26 @@ class AdversarialLearner:
         n, data = self.demos
         return self.imitation_loss(data, torch.randint(n, (min(self.hp.batch, n),), generator=self.gen))
 
-    def imitate(self, demos: np.ndarray, steps: int, lr: float = 1e-3) -> dict:
+    def imitate(self, demos: np.ndarray, steps: int, lr: float = 1e-3, schedule: str = "constant") -> dict:
         """Behaviour cloning (ours, not in the papers): ``steps`` Adam steps (its own optimiser,
         fused where G's is, learning rate ``lr``) on :meth:`demonstration_loss`; the moving
         average, if any, then starts at the cloned G, and the demonstrations stay for
-        ``imitation_weight``'s term.
+        ``imitation_weight``'s term.  ``schedule``: the learning rate over the steps,
+        ``"constant"`` or ``"cosine"`` (``lr`` at the first step, annealed to 0 at the last,
+        :func:`imitation_lr_factor`).
         Returns the loss over the first and the last tenth of the steps (``steps`` may be 0)."""
         demos = np.asarray(demos, np.float32)
         if demos.ndim != 3 or demos.shape[-1] != 3 or len(demos) < 1:
             raise ValueError(f"demonstrations must be [N, points, 3]; got shape {demos.shape}")
+        if schedule not in IMITATION_SCHEDULES:
+            raise ValueError(f"schedule must be one of {', '.join(IMITATION_SCHEDULES)}; got {schedule!r}")
         self.demos = (len(demos), self.demonstration_data(demos))
         opt = torch.optim.Adam(self.G.parameters(), lr=lr, **self.adam_kw)
         losses = []
-        for _ in range(steps):
+        for step in range(steps):
+            if schedule != "constant":
+                for group in opt.param_groups:
+                    group["lr"] = lr * imitation_lr_factor(schedule, step, steps)
             loss = self.demonstration_loss()
             opt.zero_grad()
             loss.backward()

@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 from typing import ClassVar
 
-from hitl.strokes.adversarial import BASELINES, AdversarialHyper
+from hitl.strokes.adversarial import BASELINES, IMITATION_SCHEDULES, AdversarialHyper
 from sim.config import ConfigError, load_file, resolve
 from sim.strokes.types import STROKE_NAMES, StrokeTypeError, resolve_types, stroke_type
 from sim.writers import WRITERS
@@ -47,6 +47,7 @@ class StrokeStudyConfig:
     imitation: int = 0  # steps of behaviour cloning on the training strokes before Algorithm 1; 0 = the papers
     imitation_types: str = ""  # "type:steps,...": where a type's cloning steps differ from imitation (measured); "" = none
     imitation_lr: float = 1e-3  # its Adam learning rate
+    imitation_schedule: str = "constant"  # the learning rate over the cloning steps: "constant" or "cosine" (to 0)
     imitation_weight: float = 0.0  # the demonstrations' likelihood kept in every g-step's loss; 0 = REINFORCE only
     imitation_samples: int = 1  # noise draws per demonstration, the best counts (best of many); 1 = plain MLE
     imitation_pool: int = 0  # noise draws shared by a batch's demonstrations, each its best (the GAN); 0 = imitation_samples
@@ -77,6 +78,7 @@ class StrokeStudyConfig:
     PAPER: ClassVar[dict] = {"baseline": "none", "minibatch_kernels": 0, "diversity": 0.0, "direction": 0.0,
                              "ema": 0.0, "select": "final", "temperatures": "1",
                              "select_reference": "validation", "val_strokes": 0, "imitation": 0, "imitation_types": "",
+                             "imitation_schedule": "constant",
                              "imitation_weight": 0.0, "imitation_pool": 0, "imitation_reverse": 0.0, "d_pretrain": 0,
                              "kl_to_start": 0.0}
 
@@ -115,6 +117,9 @@ class StrokeStudyConfig:
         if self.imitation < 0 or not self.imitation_lr > 0:
             raise ConfigError(f"imitation must be >= 0 and imitation_lr > 0; got {self.imitation}, {self.imitation_lr}")
         self.imitation_map = parse_per_type(self.imitation_types, "imitation_types")
+        if self.imitation_schedule not in IMITATION_SCHEDULES:
+            raise ConfigError(f"imitation_schedule must be one of {', '.join(IMITATION_SCHEDULES)}; "
+                              f"got {self.imitation_schedule!r}")
         self.check_positive("N", "g_steps", "d_steps", "per_type", "checkpoints", "threads", "workers", "val_draws")
 
     def check_hyper(self) -> None:
@@ -193,3 +198,9 @@ def load_config(cls, args, section: str):
     path = getattr(args, "config", None)
     tabled = bool(path) and isinstance(load_file(path).get(section), dict)
     return resolve(cls, args, section if tabled else None)
+
+
+def per_type_exceptions(types, value_for, default) -> list[str]:
+    """``["the long_left_falling 2000", ...]``: each of ``types`` whose ``value_for(name)`` (its
+    own points, cloning steps, ...) differs from the study-wide ``default``, for a report's words."""
+    return [f"the {n} {value_for(n)}" for n in types if value_for(n) != default]

@@ -34,7 +34,10 @@ Since 2026-12-24 the two left-falling strokes clone for 2,000 steps (``--imitati
 short_left_falling:2000,long_left_falling:2000``; ``""``: every type ``--imitation``'s 1,000):
 on seeds 0 / 3 / 4 / 1 / 2 the short one 3.74 / 2.56 / 4.25 / 3.43 / 3.08x the floor against
 5.76 / 4.04 / 5.13 / 4.90 / 9.67x, the long one 2.91 / 5.41 / 2.74 / 1.63 / 1.88x against 4.64
-/ 4.01 / 4.09 / 3.15 / 3.14x (README).
+/ 4.01 / 4.09 / 3.15 / 3.14x (README); since 2026-12-24, second session, the right-falling stroke too
+(``right_falling:2000``): 3.15 / 2.91 / 1.29 / 2.65 / 1.53x against 3.55 / 2.91 / 1.76 / 2.18 /
+2.02x.  ``--imitation_schedule cosine`` anneals the cloning's learning rate from
+``--imitation_lr`` to 0 (an option, off: measured no better, README).
 
 Scale: the paper trains 5,000 to 18,000 epochs per stroke type (section III-B), 64,500 in all;
 the default here is a tenth of each but at least 800 (``epoch_scale = 0.1``, ``min_epochs =
@@ -65,7 +68,7 @@ from sim.config import ConfigError
 from sim.strokes.types import PAPER_001_TYPES
 from studies.strokes.bench import StrokeBench
 from studies.strokes.cli import cli, run_stroke_study, type_line
-from studies.strokes.config import StrokeStudyConfig, parse_per_type
+from studies.strokes.config import StrokeStudyConfig, parse_per_type, per_type_exceptions
 from studies.strokes.report import (COLUMNS, FigureTitles, findings, kept_row, lever_line, mean_accuracy,
                                     save_common_figures, scores, write_report)
 from studies.strokes.training import make_robot, train_stroke_type
@@ -104,7 +107,7 @@ class StrokesGanConfig(StrokeStudyConfig):
     imitation: int = 1000  # behaviour cloning steps before Algorithm 1 (measured, README; 0 = paper)
     imitation_samples: int = 16  # best of 16 noise draws per demonstration (measured; 1 = plain maximum likelihood)
     imitation_pool: int = 256  # instead: each demonstration the best of one pool of 256 draws (measured; 0 = imitation_samples)
-    imitation_types: str = "short_left_falling:2000,long_left_falling:2000"  # their own cloning steps (measured, README)
+    imitation_types: str = "short_left_falling:2000,right_falling:2000,long_left_falling:2000"  # their own cloning steps (measured, README)
     kl_to_start: float = 1.0  # KL(G || the cloned G) in every g-step's loss (measured, README; 0 = none, the paper's)
     temperatures: str = "1,0.25,0.1"  # softmax temperatures selection may pick (measured, README; "1" = as trained)
     epochs: int = 0  # per stroke type; 0 = the paper's epochs (section III-B) x epoch_scale,
@@ -146,7 +149,7 @@ def paper_points(cfg: StrokesGanConfig) -> str:
     """`` (the vertical_turn_right_hook 8; paper 001: 5)``: the types whose points differ from
     ``T_N``, and the paper's count where G writes another, else nothing."""
     paper = cfg.PAPER["T_N"]
-    own = [f"the {n} {k}" for n, k in cfg.points_map.items() if k != cfg.T_N and n in cfg.type_list]
+    own = per_type_exceptions([n for n in cfg.points_map if n in cfg.type_list], cfg.points_for, cfg.T_N)
     parts = own + ([f"paper 001: {paper}"] if cfg.T_N != paper or own else [])
     return f" ({'; '.join(parts)})" if parts else ""
 

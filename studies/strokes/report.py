@@ -22,6 +22,7 @@ import numpy as np
 
 from studies.report import grid, markdown_table, save_figure, write_csv
 from studies.strokes.bench import FLOOR_DRAWS, StrokeBench
+from studies.strokes.config import per_type_exceptions
 
 KVG_CREDIT = ("Real strokes: KanjiVG (https://kanjivg.tagaini.net), (c) Ulrich Apel, "
               "CC BY-SA 3.0, from the `kanjivg` package.")
@@ -58,7 +59,7 @@ COLUMNS = (
 
 def cloning_exceptions(cfg) -> str:
     """`` (the long_left_falling 2000)``: the study's types whose cloning steps differ from ``imitation``."""
-    own = [f"the {n} {cfg.imitation_for(n)}" for n in cfg.type_list if cfg.imitation_for(n) != cfg.imitation]
+    own = per_type_exceptions(cfg.type_list, cfg.imitation_for, cfg.imitation)
     return f" ({'; '.join(own)})" if own else ""
 
 
@@ -68,7 +69,8 @@ def lever_line(cfg) -> str:
               f"{cfg.imitation_reverse:g}" if cfg.imitation_pool else f"best of {cfg.imitation_samples}")
     return (f"Levers (0 = the paper): minibatch discrimination kernels {cfg.minibatch_kernels}, entropy reward "
             f"{cfg.diversity:g}, start reward {cfg.direction:g}, EMA decay {cfg.ema:g}; behaviour cloning "
-            f"{cfg.imitation} steps{cloning_exceptions(cfg)} ({search}, weight in every g-step {cfg.imitation_weight:g}), "
+            f"{cfg.imitation} steps{cloning_exceptions(cfg)} ({search}, learning rate {cfg.imitation_lr:g} "
+            f"{cfg.imitation_schedule}, weight in every g-step {cfg.imitation_weight:g}), "
             f"D pre-trained {cfg.d_pretrain} d-steps, KL to the cloned G {cfg.kl_to_start:g}; baseline `{cfg.baseline}`; "
             f"kept generator: `select = {cfg.select}` (`select_reference = {cfg.select_reference}`, `val_strokes = "
             f"{cfg.val_strokes}`, `select_variety = {cfg.select_variety:g}`, `val_draws = {cfg.val_draws}`, sampling "

@@ -166,7 +166,7 @@ def train_stroke_type(cfg, bench: StrokeBench, name: str, make_learner, bar=None
     imitation = None  # behaviour cloning first (ours; cfg.imitation_for(name) steps, 0 = the papers)
     if cfg.imitation or cfg.imitation_weight:
         imitation = learner.imitate(bench.demonstrations(name, learner.n_points), cfg.imitation_for(name),
-                                    cfg.imitation_lr)
+                                    cfg.imitation_lr, cfg.imitation_schedule)
     real = torch.as_tensor(bench.real(name))
     pick = torch_generator(cfg.seed, name, "real batches")  # which real images each d-step sees
 
