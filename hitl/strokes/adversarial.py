@@ -399,9 +399,8 @@ class AdversarialLearner:
         opt = torch.optim.Adam(self.G.parameters(), lr=lr, **self.adam_kw)
         losses = []
         for step in range(steps):
-            if schedule != "constant":
-                for group in opt.param_groups:
-                    group["lr"] = lr * imitation_lr_factor(schedule, step, steps)
+            for group in opt.param_groups:  # "constant": lr * 1.0, the same float every step
+                group["lr"] = lr * imitation_lr_factor(schedule, step, steps)
             loss = self.demonstration_loss()
             opt.zero_grad()
             loss.backward()
