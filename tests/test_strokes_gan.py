@@ -327,9 +327,6 @@ def test_kl_to_start_holds_g_near_its_start_while_the_reward_is_noise():
     assert study.StrokesGanConfig(imitation=0, kl_to_start=0).kl_to_start == 0
     with pytest.raises(RuntimeError, match="call imitate"):
         StrokeGAN(_write(), GanHyper(kl_to_start=1.0), seed=0).start_policy()
-    from studies.strokes import lstm as lstm_study
-    with pytest.raises(study.ConfigError, match="kl_to_start is the GAN's"):
-        lstm_study.StrokesLstmConfig(kl_to_start=0.5)
 
 
 def test_subpixel_cells_place_points_inside_their_pixel_exactly():

@@ -172,6 +172,50 @@ def test_training_writes_strokes_of_the_target_type_and_fid_falls(bench, name, k
     assert last["fid"] < 0.5 * first["fid"]
 
 
+def test_policy_kl_is_the_gaussians_closed_form_along_the_rollout(bench):
+    """KL(N(a, s^2) || N(b, s^2)) = (a - b)^2 / (2 s^2) per coordinate, summed over the loops:
+    zero for the start itself; a start whose f's output bias is shifted gives that closed form,
+    with G_0 teacher-forced on the boards G wrote (same c_0 and step noise)."""
+    learner, _ = _learner(bench, k=4, step_noise=3, kl_to_start=1.0, sigma=2.0, sigma_z=0.5)
+    learner.imitate(np.zeros((4, 4, 3), np.float32) + 5.0, steps=0)  # G as it is: the "clone"
+    r = learner.rollout(8, grad=True)
+    kl = learner.policy_kl(r)
+    assert kl.shape == (8,) and torch.allclose(kl, torch.zeros(8), atol=1e-10)
+    with torch.no_grad():
+        learner.G_start.f[-1].bias += torch.tensor([0.3, -0.2, 0.1])
+    r = learner.rollout(8, grad=True, gen=torch.Generator().manual_seed(4))
+    with torch.no_grad():  # G_0's means by hand, loop by loop, on G's own inputs
+        h, c = learner.G_start.initial_state(learner.mean_image, r.noise)
+        expected = torch.zeros(8)
+        for i in range(4):
+            m0, h, c = learner.G_start.step(torch.as_tensor(r.inputs[:, i]), h, c, torch.as_tensor(r.step_noise[:, i]))
+            expected += (((r.means[:, i] - m0) / torch.tensor([2.0, 2.0, 0.5])) ** 2 / 2).sum(1)
+    kl = learner.policy_kl(r)
+    assert float(kl.min()) > 0 and torch.allclose(kl, expected, rtol=1e-5)
+    kl.mean().backward()  # the gradient reaches G through its means
+    assert learner.G.f[-1].bias.grad.abs().sum() > 0 and learner.G_start.f[-1].bias.grad is None
+    assert study.StrokesLstmConfig(kl_to_start=0.5).hyper().kl_to_start == 0.5
+    assert study.StrokesLstmConfig(paper=True, kl_to_start=0.5).hyper().kl_to_start == 0.0
+    with pytest.raises(study.ConfigError, match="imitation 0 clones none"):
+        study.StrokesLstmConfig(kl_to_start=0.5, imitation=0)
+
+
+def test_kl_to_start_holds_the_lstm_near_its_start_while_the_reward_is_noise(bench):
+    """As for the GAN: D at chance, its rewards noise; the penalty holds the LSTM near its clone."""
+    drift = {}
+    for weight in (0.0, 1.0):
+        learner, _ = _learner(bench, k=3, kl_to_start=weight, lr_g=1e-3)
+        noise = torch.Generator().manual_seed(9)
+        learner.reward = lambda imgs: torch.rand(len(imgs), generator=noise)
+        learner.imitate(np.zeros((4, 3, 3), np.float32) + 5.0, steps=0)
+        start = learner.start_policy()
+        for _ in range(60):
+            learner.g_step()
+        learner.G_start = start  # measure both against the same frozen start
+        drift[weight] = float(learner.policy_kl(learner.rollout(128, gen=torch.Generator().manual_seed(3))).mean())
+    assert drift[1.0] < 0.3 * drift[0.0], drift  # measured 0.048 against 1.06 nats
+
+
 def test_the_3dof_arm_writes_in_the_loop(bench):
     """``--writer arm``: paper 002's 3-DOF arm (closed-form IK) is the robot in the loop."""
     robot = make_robot("arm", "three_dof")

@@ -32,7 +32,9 @@ their own defaults from measurements, see the README):
   in every g-step's loss: the KL control of RL fine-tuning from a pretrained policy (Jaques et
   al. 2017, Ziegler et al. 2019).  While D is still at chance its rewards are noise, and Adam
   turns that noise into full-size steps that walk G off its cloned strokes; the penalty holds
-  G's softmaxes near the cloned ones unless D's reward pays for leaving them;
+  G's policy near the cloned one unless D's reward pays for leaving it (the GAN: its softmaxes
+  given z; the LSTM: its Gaussians along the boards it wrote, the cloned LSTM teacher-forced on
+  them);
 * :meth:`AdversarialLearner.imitate`: behaviour cloning before Algorithm 1, maximum likelihood
   of demonstrations (the real training strokes resampled to the learner's points) under G's
   policy, the pre-training of SeqGAN (Yu et al. 2017) and of GAIL with BC (Jena et al. 2020);

@@ -78,9 +78,6 @@ class LstmHyper(AdversarialHyper):
         if self.step_noise < 0:
             raise ValueError(f"step_noise must be >= 0; got {self.step_noise}")
         self.check_positive("hidden", "fc_hidden")
-        if self.kl_to_start:
-            raise ValueError("kl_to_start is the GAN's (its softmaxes given z have a closed-form KL); the LSTM's "
-                             "policy depends on the frames it writes, so it has none: use imitation_weight")
         if self.imitation_pool:  # each (noise, stroke) pair's likelihood is a run of the LSTM over the stroke's frames
             raise ValueError("imitation_pool is the GAN's (its points are independent given z, so one pass over a pool "
                              "scores every demonstration); the LSTM takes imitation_samples draws per demonstration")
@@ -142,6 +139,8 @@ class Rollout(Written):
     frames: np.ndarray  # [B, k, 1, 28, 28] the loop camera's image after each loop: p_1 .. p_k
     log_prob: torch.Tensor  # [B] sum over loops of log N(M_i | t mu_i, diag(std)^2) (eq. 13)
     step_noise: np.ndarray  # [B, k, step_noise] the noise appended to each loop's input (may be empty)
+    noise: torch.Tensor  # [B, 784] c_0's random vector
+    means: torch.Tensor  # [B, k, 3] t * mu_i of each loop (with its graph under ``grad``)
 
 
 def gaussian_log_prob(x: torch.Tensor, mean: torch.Tensor, sigma) -> torch.Tensor:
@@ -189,13 +188,14 @@ class StrokeLSTMGAN(AdversarialLearner):
         with torch.set_grad_enabled(grad):
             h, c = G.initial_state(self.mean_image, noise)
             p = torch.zeros(n, 1, 28, 28)  # p_0: a blank image
-            points, inputs, frames, logp, eps_all = [], [], [], [], []
+            points, inputs, frames, logp, eps_all, means = [], [], [], [], [], []
             res = None
             for i in range(self.k):
                 inputs.append(p.numpy())
                 eps = torch.randn(n, self.hp.step_noise, generator=gen) if self.hp.step_noise else None
                 eps_all.append(np.zeros((n, 0), np.float32) if eps is None else eps.numpy())
                 mean, h, c = G.step(p, h, c, eps)
+                means.append(mean)
                 m = mean.detach().clone()
                 if not deterministic:
                     m = m + (temperature * self.std) * torch.randn(m.shape, generator=gen)  # 1.0 * std is std
@@ -208,7 +208,7 @@ class StrokeLSTMGAN(AdversarialLearner):
             log_prob = torch.stack(logp, 1).sum(1)
         return Rollout(points=np.stack(points, 1).astype(np.float32), images=np.asarray(res.images, np.float32),
                        tip_paths=res.tip_paths, inputs=np.stack(inputs, 1), frames=np.stack(frames, 1),
-                       log_prob=log_prob, step_noise=np.stack(eps_all, 1))
+                       log_prob=log_prob, step_noise=np.stack(eps_all, 1), noise=noise, means=torch.stack(means, 1))
 
     @property
     def n_points(self) -> int:
@@ -251,7 +251,26 @@ class StrokeLSTMGAN(AdversarialLearner):
         """One g-step: a batch of closed-loop rollouts, rewards D(G(p_0, h_0, c_0)), eq. 15 update."""
         r = self.rollout(self.hp.batch, grad=True)
         total, r_d = self.rewards(r)
-        return self.ascend(self.reinforce_loss(total, r.log_prob), r_d)  # minus eq. 13 (ascent, eqs. 14-15)
+        loss = self.reinforce_loss(total, r.log_prob)  # minus eq. 13 (ascent, eqs. 14-15)
+        if self.hp.kl_to_start:  # KL control towards the LSTM Algorithm 1 started from (the cloned one)
+            loss = loss + self.hp.kl_to_start * self.policy_kl(r).mean()
+        return self.ascend(loss, r_d)
+
+    def policy_kl(self, r: Rollout) -> torch.Tensor:
+        """``[B]``: ``KL(G || G_0)`` in nats along the rollout ``r``: at each loop the two Gaussians
+        (eq. 3, the same ``diag(std)^2``) given the same board so far, the same ``c_0`` noise and
+        step noise, ``sum |t mu - t mu_0|^2 / (2 std^2)``, summed over the loops.  G_0 (the cloned
+        LSTM, frozen) is teacher-forced on the frames G wrote; the states are G's, so the gradient
+        flows through G's means only (the per-state KL penalty of RL fine-tuning)."""
+        G0 = self.start_policy()
+        with torch.no_grad():
+            h, c = G0.initial_state(self.mean_image, r.noise)
+            ref = []
+            for i in range(self.k):
+                eps = torch.as_tensor(r.step_noise[:, i]) if self.hp.step_noise else None
+                mean0, h, c = G0.step(torch.as_tensor(r.inputs[:, i]), h, c, eps)
+                ref.append(mean0)
+        return (((r.means - torch.stack(ref, 1)) / self.std) ** 2 / 2).sum((1, 2))
 
     def fakes(self, n: int) -> torch.Tensor:
         """The d-step's fakes (Algorithm 1 lines 12-13, eq. 12 as intended): ``n`` fresh strokes."""

@@ -52,7 +52,7 @@ class StrokeStudyConfig:
     imitation_samples: int = 1  # noise draws per demonstration, the best counts (best of many); 1 = plain MLE
     imitation_pool: int = 0  # noise draws shared by a batch's demonstrations, each its best (the GAN); 0 = imitation_samples
     imitation_reverse: float = 0.0  # with a pool: each of a batch of its draws also fits its best demonstration; 0 = none
-    kl_to_start: float = 0.0  # KL(G || the cloned G) in every g-step's loss (KL control; the GAN's); 0 = none
+    kl_to_start: float = 0.0  # KL(G || the cloned G) in every g-step's loss (KL control); 0 = none
     d_pretrain: int = 0  # d-steps on the (cloned) G's strokes before Algorithm 1 (SeqGAN's pre-training of D); 0 = none
     select: str = "validation"  # which generator is kept: "validation" (lowest validation FID) or "final"
     select_variety: float = 0.7  # ... among those at least this varied on the validation split (0: FID alone)

@@ -20,7 +20,9 @@ copied through five points score 7.0x and 13x the floor for the two hooks, throu
 picks the sampling temperature (``--temperatures``, default 1, 0.5, 0.25, 0.1: the Gaussian's
 spread at 1, half, a quarter, a tenth).  Before Algorithm 1 the LSTM is cloned from the training
 strokes (``--imitation 1500 --imitation_samples 8``, ours, measured, README; ``--imitation 0`` is
-the paper's random start).  Together: the geometric-mean FID over the floor 2.8-3.5 on seeds 0,
+the paper's random start).  ``--kl_to_start w`` (an option, off: measured worse here, README)
+adds the GAN's KL control, ``w`` times the Gaussians' KL from the cloned LSTM along the boards
+written.  Together: the geometric-mean FID over the floor 2.8-3.5 on seeds 0,
 3 and 4, against 3.3-5.2 with five loops and temperatures down to 0.25, and 7.6-9.4 without
 cloning (README).
 
