@@ -231,13 +231,20 @@ class StrokeLSTMGAN(AdversarialLearner):
         teacher-forced (each loop sees the demonstration written so far)."""
         points, inputs = data[0][idx], data[1][idx]
         n = len(idx)
-        h, c = self.G.initial_state(self.mean_image, noise)
-        logp = 0.0
+        means = self.teacher_forced_means(self.G, inputs, noise, lambda i: torch.randn(
+            n, self.hp.step_noise, generator=self.gen) if self.hp.step_noise else None)
+        return sum((gaussian_log_prob(points[:, i], means[:, i], self.std) for i in range(self.k)), 0.0)
+
+    def teacher_forced_means(self, net: nn.Module, inputs: torch.Tensor, noise: torch.Tensor, step_noise):
+        """``[B, k, 3]``: ``net``'s means ``t * mu_i`` at each loop, each loop reading the given
+        ``inputs[:, i]`` (teacher forcing) from ``c_0``'s ``noise``; ``step_noise(i)`` the loop's
+        step noise (or None)."""
+        h, c = net.initial_state(self.mean_image, noise)
+        means = []
         for i in range(self.k):
-            eps = torch.randn(n, self.hp.step_noise, generator=self.gen) if self.hp.step_noise else None
-            mean, h, c = self.G.step(inputs[:, i], h, c, eps)
-            logp = logp + gaussian_log_prob(points[:, i], mean, self.std)
-        return logp
+            mean, h, c = net.step(inputs[:, i], h, c, step_noise(i))
+            means.append(mean)
+        return torch.stack(means, 1)
 
     select_in_bfloat16 = False  # its M x batch rows are cheap (hidden 60); its search stays float32
 
@@ -262,15 +269,10 @@ class StrokeLSTMGAN(AdversarialLearner):
         step noise, ``sum |t mu - t mu_0|^2 / (2 std^2)``, summed over the loops.  G_0 (the cloned
         LSTM, frozen) is teacher-forced on the frames G wrote; the states are G's, so the gradient
         flows through G's means only (the per-state KL penalty of RL fine-tuning)."""
-        G0 = self.start_policy()
         with torch.no_grad():
-            h, c = G0.initial_state(self.mean_image, r.noise)
-            ref = []
-            for i in range(self.k):
-                eps = torch.as_tensor(r.step_noise[:, i]) if self.hp.step_noise else None
-                mean0, h, c = G0.step(torch.as_tensor(r.inputs[:, i]), h, c, eps)
-                ref.append(mean0)
-        return (((r.means - torch.stack(ref, 1)) / self.std) ** 2 / 2).sum((1, 2))
+            ref = self.teacher_forced_means(self.start_policy(), torch.as_tensor(r.inputs), r.noise, lambda i: (
+                torch.as_tensor(r.step_noise[:, i]) if self.hp.step_noise else None))
+        return (((r.means - ref) / self.std) ** 2 / 2).sum((1, 2))
 
     def fakes(self, n: int) -> torch.Tensor:
         """The d-step's fakes (Algorithm 1 lines 12-13, eq. 12 as intended): ``n`` fresh strokes."""
