@@ -138,6 +138,34 @@ def test_selection_keeps_the_lowest_validation_fid_of_the_varied_or_the_last_gen
     assert none_varied.kept == 5  # no candidate is varied enough: the lowest FID of all, the first of a tie
 
 
+def test_selection_snapshots_only_a_candidate_that_becomes_the_best():
+    taken = []
+    s = Selection("validation", 10, False, 0.7)
+    for it, f, v in ((0, 9.0, 1.0), (5, 4.0, 0.2), (10, 6.0, 0.9), (15, 7.0, 0.9)):
+        s.offer(it, "G", f, v, payload=it, snapshot=lambda it=it: taken.append(it) or f"weights {it}")
+    # 0: best of both slots (one snapshot); 5: best of "any" only (not varied); 10: best varied; 15: neither
+    assert taken == [0, 5, 10]
+    assert s.kept == 10 and s.kept_snapshot == "weights 10"
+    final = Selection("final", 10, False, 0.7)
+    final.offer(5, "G", 1.0, 1.0, payload=5, snapshot=lambda: "early")
+    final.offer(10, "G", 9.0, 1.0, payload=10, snapshot=lambda: "last")
+    assert final.kept_snapshot == "last"
+
+
+def test_the_kept_generator_writes_its_own_strokes_again_after_training(bench):
+    """The kept generator's weights are snapshotted when selection takes it: its first set of
+    strokes after training is the kept candidate's own (the same FID, exactly), the others are
+    new sets of the same generator (FIDs that differ, around it)."""
+    cfg = gan_study.StrokesGanConfig(types="horizontal", epochs=30, checkpoints=3, n_eval=40, ema=0.9,
+                                     temperatures="1,0.25", kept_draws=4, progress=False, imitation=30)
+    r = gan_study.train_type(cfg, bench, "horizontal", FastWriter(n_points=cfg.T_N).write)
+    kept = next(x for x in r["checkpoints"] if (x["iteration"], x["generator"], x["temperature"]) ==
+                (r["chosen"]["iteration"], r["chosen"]["generator"], r["chosen"]["temperature"]))
+    assert r["chosen"]["iteration"] < cfg.epochs  # kept before the end: the weights came from the snapshot
+    assert len(r["kept_fids"]) == 4 and r["kept_fids"][0] == kept["fid"]
+    assert len(set(r["kept_fids"])) == 4
+
+
 @pytest.mark.parametrize("reference", ["validation", "train+validation"])
 def test_model_selection_never_reads_the_held_out_split(bench, reference):
     """Train twice, the second time with every held-out image replaced by noise: the same

@@ -139,7 +139,13 @@ def type_line(s: dict, middle: str = "", tail: str = "") -> str:
     return (f"  {s['stroke_type']:26s}{middle} FID {s['fid_start']:7.1f} -> {s['fid']:6.1f} at "
             f"{s['chosen_epoch']:5d} {s['chosen_generator']:3s} t{s['chosen_temperature']:<4g} "
             f"(real {s['fid_real_vs_real']:5.1f}, "
-            f"x{s['fid_over_floor']:5.1f})  variety {s['variety']:.2f}  accuracy {s['accuracy']:.2f}{tail}")
+            f"x{s['fid_over_floor']:5.1f}{mean_of_draws(s)})  variety {s['variety']:.2f}  accuracy {s['accuracy']:.2f}{tail}")
+
+
+def mean_of_draws(s: dict) -> str:
+    """``, mean of sets x  2.9``: the kept generator's FID over the floor, the mean over its sets
+    (``kept_draws``), where the summary has it."""
+    return f", mean of sets x{s['mean_over_floor']:5.1f}" if "mean_over_floor" in s else ""
 
 
 def cli(argv, prog: str, doc: str, cls, section: str, run_study, summary_lines) -> dict:

@@ -62,6 +62,7 @@ class StrokeStudyConfig:
     temperatures: str = "1"  # sampling temperatures selection may pick, comma-separated; "1" = the policy as trained
     per_type: int = 800  # real strokes per type (paper 001: "more than 500"): 500 train, 100 validation, 200 held out
     n_eval: int = 200  # strokes written per checkpoint for FID/KID/accuracy (= held-out per type)
+    kept_draws: int = 10  # sets of n_eval strokes the kept generator writes after training: the mean of their FIDs (ours)
     checkpoints: int = 20  # evaluations after the start, evenly spaced (the candidates of model selection)
     writer: str = "fast"  # "fast" or "arm"
     data_seed: int = 0  # which KanjiVG strokes, their split and the judge: fixed across learner seeds
@@ -120,7 +121,8 @@ class StrokeStudyConfig:
         if self.imitation_schedule not in IMITATION_SCHEDULES:
             raise ConfigError(f"imitation_schedule must be one of {', '.join(IMITATION_SCHEDULES)}; "
                               f"got {self.imitation_schedule!r}")
-        self.check_positive("N", "g_steps", "d_steps", "per_type", "checkpoints", "threads", "workers", "val_draws")
+        self.check_positive("N", "g_steps", "d_steps", "per_type", "checkpoints", "threads", "workers", "val_draws",
+                            "kept_draws")
 
     def check_hyper(self) -> None:
         """The learner's own checks (its hyper-parameters' ``__post_init__``, through the study's

@@ -48,7 +48,8 @@ session (two worker processes, ``--workers``).
 
 Report (``out/``): ``report.md``; ``summary.csv`` (per type, for the generator kept by model
 selection on the validation split: its epoch and kind, FID against held-out real strokes with
-the start's (untrained, or cloned) and the last epoch's beside it, the real-vs-real floor, KID, judge accuracy,
+the start's (untrained, or cloned) and the last epoch's beside it, and its mean over ``kept_draws`` sets of
+strokes the kept generator writes after training, the real-vs-real floor, KID, judge accuracy,
 variety, distinct images of 64, thickness along the stroke, point order, G's entropy given z);
 ``checkpoints.csv`` (every checkpoint, G and its moving average: validation and held-out
 scores); ``history.csv`` (D's loss and outputs per epoch); ``findings.json`` (the summary, issue

@@ -36,7 +36,8 @@ on two CPU cores (two worker processes, ``--workers``).
 
 Report (``out/``): ``report.md``; ``summary.csv`` (per type, for the generator kept by model
 selection on the validation split: its epoch and kind, FID against held-out real strokes with
-the start's (untrained, or cloned) and the last epoch's beside it, the real-vs-real floor, KID, judge accuracy,
+the start's (untrained, or cloned) and the last epoch's beside it, and its mean over ``kept_draws`` sets of
+strokes the kept generator writes after training, the real-vs-real floor, KID, judge accuracy,
 variety, distinct images of 64, thickness along the stroke, the fraction written in KanjiVG's
 point order); ``checkpoints.csv``; ``history.csv``; ``findings.json`` (with issue 20's goals per
 type, what selection gains, wall and CPU time); figures ``loops.png`` (Fig. 6: the image after

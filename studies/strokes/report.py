@@ -41,7 +41,10 @@ COLUMNS = (
     "none is; the last epoch's at temperature 1 with `select = final`); the held-out real strokes below decide nothing.  `fid`: FID of `n_eval` written "
     "against as many held-out real strokes of the type in the judge's feature space (lower is better; "
     "`fid_start`, before the first adversarial step (untrained, or after behaviour cloning with `imitation` > 0, whose loss over its first and last tenth of steps is `imitation_loss_first` / `imitation_loss_last`), and `fid_last_epoch` beside it); `fid_real_vs_real`: real against real, the floor (the mean FID of " f"{FLOOR_DRAWS} fixed sets of as many training strokes against the same held-out ones; one set's is a noisy estimate); "
-    "`fid_over_floor` their ratio; `fid_rewritten`: training real strokes rewritten through the learner's "
+    "`fid_over_floor` their ratio; `fid_mean_of_draws`: the mean FID of `kept_draws` sets of `n_eval` strokes the "
+    "kept generator writes after training (the first set is `fid`'s own), `mean_over_floor` over the floor and "
+    "`draws_min_over_floor` / `draws_max_over_floor` the range of the sets' (one set's FID is as noisy as one "
+    "set's floor); `fid_rewritten`: training real strokes rewritten through the learner's "
     "own actions (resampled at its points by equal arc length, moved to what it can write) against the same "
     "held-out strokes (the mean over the floor's sets): what copying real strokes through those actions scores (`rewritten_over_floor` over "
     "the real floor; a learner that places its points better, e.g. on a stroke's corners, can go below it).  "
@@ -111,6 +114,10 @@ def scores(cfg, bench: StrokeBench, r: dict, rewritten_fid: float | None = None)
         **({} if not r.get("imitation") else {"imitation_loss_first": r["imitation"]["loss_first"],
                                               "imitation_loss_last": r["imitation"]["loss_last"]}),
         "fid_real_vs_real": floor, "fid_over_floor": kept["fid"] / floor,
+        **({} if not r.get("kept_fids") else {"fid_mean_of_draws": float(np.mean(r["kept_fids"])),
+                                             "mean_over_floor": float(np.mean(r["kept_fids"])) / floor,
+                                             "draws_min_over_floor": min(r["kept_fids"]) / floor,
+                                             "draws_max_over_floor": max(r["kept_fids"]) / floor}),
         **({} if rewritten_fid is None else {"fid_rewritten": rewritten_fid,
                                             "rewritten_over_floor": rewritten_fid / floor}),
         "kid": m["kid"],

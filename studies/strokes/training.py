@@ -14,6 +14,7 @@ at a time, evaluated at checkpoints.
 """
 from __future__ import annotations
 
+import copy
 import time
 
 import numpy as np
@@ -93,39 +94,50 @@ class Selection:
     ``"final"``: the papers' choice, the last epoch's generator (its moving average when there
     is one) at temperature 1.  :meth:`offer` sees a candidate's validation FID and variety
     (:meth:`StrokeBench.validate`) and nothing else, so the held-out strokes cannot sway the
-    choice; it keeps the ``payload`` (the candidate's written strokes) of the one chosen."""
+    choice; it keeps the ``payload`` (the candidate's written strokes) of the one chosen, and
+    what ``snapshot()`` returns (its weights), called only for a candidate that becomes the best
+    of a slot, so that the kept generator can write more strokes after training."""
 
     def __init__(self, mode: str, last_iteration: int, averaged: bool, min_variety: float = 0.0):
         if mode not in SELECTIONS:
             raise ConfigError(f"select must be one of {', '.join(SELECTIONS)}; got {mode!r}")
         self.mode, self.last, self.final_label = mode, last_iteration, "EMA" if averaged else "G"
         self.min_variety = min_variety
-        self.best = {}  # "varied" / "any" -> (validation FID, iteration, generator, temperature, variety, payload)
+        # "varied" / "any" -> (validation FID, iteration, generator, temperature, variety, payload, snapshot)
+        self.best = {}
 
     def offer(self, iteration: int, generator: str, val_fid: float, val_variety: float, payload=None,
-              temperature: float = 1.0) -> None:
-        cand = (val_fid, iteration, generator, temperature, val_variety, payload)
+              temperature: float = 1.0, snapshot=None) -> None:
+        cand = [val_fid, iteration, generator, temperature, val_variety, payload, None]
+        taken = lambda: cand[6] if cand[6] is not None or snapshot is None else snapshot()  # noqa: E731
         if self.mode == "final":
             if iteration == self.last and generator == self.final_label and temperature == 1.0:
-                self.best["any"] = cand
+                cand[6] = taken()
+                self.best["any"] = tuple(cand)
             return
         slots = ["any"] + (["varied"] if val_variety >= self.min_variety else [])
         for slot in slots:
             if slot not in self.best or val_fid < self.best[slot][0]:
-                self.best[slot] = cand
+                cand[6] = taken()
+                self.best[slot] = tuple(cand)
 
     def _kept(self) -> tuple:
         return self.best.get("varied", self.best["any"])
 
     @property
     def chosen(self) -> dict:
-        val, it, label, temperature, variety, _ = self._kept()
+        val, it, label, temperature, variety, *_ = self._kept()
         return {"iteration": it, "generator": label, "temperature": temperature, "val_fid": val,
                 "val_variety": variety}
 
     @property
     def kept(self):
         return self._kept()[5]
+
+    @property
+    def kept_snapshot(self):
+        """What ``snapshot()`` returned for the kept candidate (``None`` when none was given)."""
+        return self._kept()[6]
 
 
 def validation_scores(cfg, bench: StrokeBench, name: str, learner, net, temperature: float) -> dict:
@@ -197,7 +209,8 @@ def train_stroke_type(cfg, bench: StrokeBench, name: str, make_learner, bar=None
                            "val_fid": val_scores["fid"], "val_variety": val_scores["variety"],
                            **bench.evaluate(name, written.images, seed=reference), **extra}
                     checks.append(row)
-                    select.offer(it, label, val_scores["fid"], val_scores["variety"], written, temperature)
+                    select.offer(it, label, val_scores["fid"], val_scores["variety"], written, temperature,
+                                 snapshot=lambda n=net: {k: v.detach().clone() for k, v in n.state_dict().items()})
                     if it in at.values():
                         staged[it, label, temperature] = written
         if it == epochs:
@@ -216,7 +229,24 @@ def train_stroke_type(cfg, bench: StrokeBench, name: str, make_learner, bar=None
     written = {s: staged[it, chosen["generator"], chosen["temperature"]] for s, it in at.items()}
     return {"name": name, "epochs": epochs, "history": hist, "checkpoints": checks, "stage_at": at,
             "stages": written, "final": written["final"], "chosen": chosen, "kept": select.kept, "reference": reference,
-            "imitation": imitation, "seconds": time.time() - t0}
+            "imitation": imitation, "kept_fids": kept_fids(cfg, bench, name, learner, select, reference),
+            "seconds": time.time() - t0}
+
+
+def kept_fids(cfg, bench: StrokeBench, name: str, learner, select: Selection, reference: int) -> list[float]:
+    """The held-out FID of ``cfg.kept_draws`` sets of ``cfg.n_eval`` strokes that the kept
+    generator writes (its weights as :class:`Selection` snapshotted them, at its temperature):
+    the first from the stream every checkpoint's evaluation draws (``"evaluation"``: the kept
+    candidate's own ``fid``, again), then ``("evaluation", k)``.  One set's FID is a noisy
+    estimate (the floor is a mean over sets for that reason, :meth:`StrokeBench.real_floor`);
+    the mean of these is the same quantity, FID at ``n_eval`` strokes, with that noise averaged
+    out.  Nothing reads them to decide anything."""
+    net = copy.deepcopy(learner.G)
+    net.load_state_dict(select.kept_snapshot)
+    t = select.chosen["temperature"]
+    return [bench.evaluate(name, learner.generate(cfg.n_eval, net=net, temperature=t, gen=torch_generator(
+        cfg.seed, name, "evaluation", *((k,) if k else ()))).images, seed=reference)["fid"]
+        for k in range(cfg.kept_draws)]
 
 
 def train_types(cfg, train_one, desc: str, close) -> list[dict]:
