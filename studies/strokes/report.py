@@ -114,10 +114,7 @@ def scores(cfg, bench: StrokeBench, r: dict, rewritten_fid: float | None = None)
         **({} if not r.get("imitation") else {"imitation_loss_first": r["imitation"]["loss_first"],
                                               "imitation_loss_last": r["imitation"]["loss_last"]}),
         "fid_real_vs_real": floor, "fid_over_floor": kept["fid"] / floor,
-        **({} if not r.get("kept_fids") else {"fid_mean_of_draws": float(np.mean(r["kept_fids"])),
-                                             "mean_over_floor": float(np.mean(r["kept_fids"])) / floor,
-                                             "draws_min_over_floor": min(r["kept_fids"]) / floor,
-                                             "draws_max_over_floor": max(r["kept_fids"]) / floor}),
+        **({} if not r.get("kept_fids") else draw_columns(r["kept_fids"], floor)),
         **({} if rewritten_fid is None else {"fid_rewritten": rewritten_fid,
                                             "rewritten_over_floor": rewritten_fid / floor}),
         "kid": m["kid"],
@@ -127,6 +124,14 @@ def scores(cfg, bench: StrokeBench, r: dict, rewritten_fid: float | None = None)
         "d_written_final": float(np.mean(hist["d_fake"][-tail:])),
         "d_real_final": float(np.mean(hist["d_real"][-tail:])),
     }
+
+
+def draw_columns(fids: list[float], floor: float) -> dict:
+    """The kept generator's sets of strokes (``kept_draws``): their mean FID, it over the floor
+    and the range of the sets' over the floor."""
+    mean = float(np.mean(fids))
+    return {"fid_mean_of_draws": mean, "mean_over_floor": mean / floor,
+            "draws_min_over_floor": min(fids) / floor, "draws_max_over_floor": max(fids) / floor}
 
 
 def goals(summary: list[dict], direction: bool) -> dict:

@@ -108,18 +108,15 @@ class Selection:
 
     def offer(self, iteration: int, generator: str, val_fid: float, val_variety: float, payload=None,
               temperature: float = 1.0, snapshot=None) -> None:
-        cand = [val_fid, iteration, generator, temperature, val_variety, payload, None]
-        taken = lambda: cand[6] if cand[6] is not None or snapshot is None else snapshot()  # noqa: E731
         if self.mode == "final":
-            if iteration == self.last and generator == self.final_label and temperature == 1.0:
-                cand[6] = taken()
-                self.best["any"] = tuple(cand)
-            return
-        slots = ["any"] + (["varied"] if val_variety >= self.min_variety else [])
-        for slot in slots:
-            if slot not in self.best or val_fid < self.best[slot][0]:
-                cand[6] = taken()
-                self.best[slot] = tuple(cand)
+            won = ["any"] if iteration == self.last and generator == self.final_label and temperature == 1.0 else []
+        else:
+            slots = ["any"] + (["varied"] if val_variety >= self.min_variety else [])
+            won = [slot for slot in slots if slot not in self.best or val_fid < self.best[slot][0]]
+        if won:  # one snapshot, whichever slots the candidate takes
+            cand = (val_fid, iteration, generator, temperature, val_variety, payload,
+                    None if snapshot is None else snapshot())
+            self.best.update(dict.fromkeys(won, cand))
 
     def _kept(self) -> tuple:
         return self.best.get("varied", self.best["any"])
