@@ -131,7 +131,8 @@ def test_config_file_and_command_line_override_defaults(tmp_path):
     assert cfg.epochs_for("horizontal") == 2500  # half the paper's 5,000 (section III-B)
     default = study.StrokesGanConfig()
     assert default.type_list == PAPER_001_TYPES  # paper 001's six strokes
-    assert [default.epochs_for(n) for n in default.type_list] == [800, 800, 1450, 1400, 800, 1800]
+    # a twentieth of the paper's 5,000-18,000, at least 800
+    assert [default.epochs_for(n) for n in default.type_list] == [800, 800, 800, 800, 800, 900]
     assert study.StrokesGanConfig(epochs=7).epochs_for("right_falling") == 7
     assert len(study.StrokesGanConfig(types="all").type_list) == 7
     # G writes six points (ours, measured: README); the paper's five are one option away

@@ -157,7 +157,8 @@ def test_the_kept_generator_writes_its_own_strokes_again_after_training(bench):
     strokes after training is the kept candidate's own (the same FID, exactly), the others are
     new sets of the same generator (FIDs that differ, around it)."""
     cfg = gan_study.StrokesGanConfig(types="horizontal", epochs=30, checkpoints=3, n_eval=40, ema=0.9,
-                                     temperatures="1,0.25", kept_draws=4, progress=False, imitation=30)
+                                     temperatures="1,0.25", kept_draws=4, progress=False, imitation=30,
+                                     imitation_pool=256)  # a setting whose kept candidate is not the last epoch's
     r = gan_study.train_type(cfg, bench, "horizontal", FastWriter(n_points=cfg.T_N).write)
     kept = next(x for x in r["checkpoints"] if (x["iteration"], x["generator"], x["temperature"]) ==
                 (r["chosen"]["iteration"], r["chosen"]["generator"], r["chosen"]["temperature"]))

@@ -8,10 +8,10 @@ Algorithm 1 of paper 001: per epoch one g-step (128-d noise, G's softmaxes over 
 policy-gradient update of eqs. 7-10) and one d-step (as many fresh written strokes as real ones,
 eq. 6), in the loop both strokes studies share (``studies.strokes.training``).  The real
 strokes are KanjiVG's, drawn with the project's brush (``sim.strokes``).  Before Algorithm 1, G
-is cloned from the training strokes (``--imitation 1000 --imitation_pool 256``: each stroke's
-likelihood under the best of one pool of 256 noise draws the batch shares, ours, measured,
-README; ``--imitation_pool 0 --imitation_samples 16`` is the best of 16 draws of its own, the
-default before; ``--imitation 0 --kl_to_start 0`` is the paper's random start), and model
+is cloned from the training strokes (``--imitation 1000 --imitation_pool 128``: each stroke's
+likelihood under the best of one pool of 128 noise draws the batch shares, ours, measured,
+README; 256 until 2026-12-24, fifth session; ``--imitation_pool 0 --imitation_samples 16`` is the
+best of 16 draws of its own, the default before the pool; ``--imitation 0 --kl_to_start 0`` is the paper's random start), and model
 selection also picks the softmaxes' sampling temperature (``--temperatures 1,0.25,0.1`` since
 2026-12-23, third session, ``1,0.5,0.25`` before; ``1`` samples as trained, as the paper does).  Together: the geometric-mean FID over the floor 3.8-4.2 on seeds 0, 3 and 4,
 against 4.8-5.5 with best of 16 and 9.3-11.4 with best of 4 at temperature 1 (README, the Xeon).
@@ -36,14 +36,19 @@ on seeds 0 / 3 / 4 / 1 / 2 the short one 3.74 / 2.56 / 4.25 / 3.43 / 3.08x the f
 5.76 / 4.04 / 5.13 / 4.90 / 9.67x, the long one 2.91 / 5.41 / 2.74 / 1.63 / 1.88x against 4.64
 / 4.01 / 4.09 / 3.15 / 3.14x (README); since 2026-12-24, second session, the right-falling stroke too
 (``right_falling:2000``): 3.15 / 2.91 / 1.29 / 2.65 / 1.53x against 3.55 / 2.91 / 1.76 / 2.18 /
-2.02x.  ``--imitation_schedule cosine`` anneals the cloning's learning rate from
+2.02x.  Since 2026-12-24, fifth session, the cloning's pool is 128 draws and the epochs a twentieth
+of the paper's (below): on seeds 0 / 3 / 4 the geometric mean 2.34 / 1.91 / 2.85 against 2.66 /
+2.44 / 2.09 on one set, 2.32 / 2.21 / 2.55 against 2.86 / 2.42 / 2.45 on the mean of ten sets,
+in 591-639 s against 844-975 s (README).  ``--imitation_schedule cosine`` anneals the cloning's learning rate from
 ``--imitation_lr`` to 0 (an option, off: measured no better, README).
 
 Scale: the paper trains 5,000 to 18,000 epochs per stroke type (section III-B), 64,500 in all;
-the default here is a tenth of each but at least 800 (``epoch_scale = 0.1``, ``min_epochs =
-800``: 7,050 epochs in all, 0.11 of the paper's), which runs in about six minutes on two CPU cores
-of the Xeon with five points, eleven on the AMD machine with the defaults of 2026-12-23, third
-session (two worker processes, ``--workers``).
+the default here is a twentieth of each but at least 800 (``epoch_scale = 0.05``, ``min_epochs =
+800``: 4,900 epochs in all, 0.08 of the paper's; a tenth, 7,050 epochs, until 2026-12-24, fifth
+session: on seeds 0 / 3 / 4 the three long types' kept epochs lay within the new count in 7 of
+the 9 type-seeds, and the kept strokes' FID held, README),
+which runs in about ten minutes on the AMD machine's two CPU cores (two worker processes,
+``--workers``), fifteen with the pool of 256 and a tenth of the epochs.
 ``--epoch_scale 1 --min_epochs 1`` is the paper's schedule.
 
 Report (``out/``): ``report.md``; ``summary.csv`` (per type, for the generator kept by model
@@ -107,12 +112,12 @@ class StrokesGanConfig(StrokeStudyConfig):
     d_arch: str = "mlp"  # D: "mlp" (784-128-1, section II-B) or "cnn" (paper 002's convolutional D; ours)
     imitation: int = 1000  # behaviour cloning steps before Algorithm 1 (measured, README; 0 = paper)
     imitation_samples: int = 16  # best of 16 noise draws per demonstration (measured; 1 = plain maximum likelihood)
-    imitation_pool: int = 256  # instead: each demonstration the best of one pool of 256 draws (measured; 0 = imitation_samples)
+    imitation_pool: int = 128  # instead: each demonstration the best of one pool of 128 draws (measured; 0 = imitation_samples)
     imitation_types: str = "short_left_falling:2000,right_falling:2000,long_left_falling:2000"  # their own cloning steps (measured, README)
     kl_to_start: float = 1.0  # KL(G || the cloned G) in every g-step's loss (measured, README; 0 = none, the paper's)
     temperatures: str = "1,0.25,0.1"  # softmax temperatures selection may pick (measured, README; "1" = as trained)
     epochs: int = 0  # per stroke type; 0 = the paper's epochs (section III-B) x epoch_scale,
-    epoch_scale: float = 0.1  # but at least min_epochs
+    epoch_scale: float = 0.05  # but at least min_epochs (0.1 until 2026-12-24, fifth session; measured, README)
     min_epochs: int = 800
     arm: str = "writer4"  # with writer="arm": paper 001 drives four of a 5-DOF arm's joints
     out: str = "runs/strokes_gan"

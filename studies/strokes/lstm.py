@@ -32,7 +32,7 @@ segment in the physics simulation (about 20x slower than the fast writer; use fe
 
 Scale: paper 002 does not give its number of epochs (paper 001, its predecessor, trains 5,000 to
 18,000 per type); the default, 900 epochs per type at batch 64 after 1,500 cloning steps, runs in about nine minutes
-on two CPU cores (two worker processes, ``--workers``).
+on two CPU cores of the Xeon, twelve on the AMD machine (two worker processes, ``--workers``).
 
 Report (``out/``): ``report.md``; ``summary.csv`` (per type, for the generator kept by model
 selection on the validation split: its epoch and kind, FID against held-out real strokes with
