@@ -23,6 +23,20 @@ import torch.nn.functional as F
 from sim.files import Lock, write_atomic
 
 
+def max_pool_2x2(x: torch.Tensor) -> torch.Tensor:
+    """``F.max_pool2d(x, 2)``, the same numbers, for every 2x2 pooling of the CNNs here.
+
+    Outside autograd it is two strided maxima, about 6x faster on one CPU core (measured:
+    7 ms against 42 ms for ``[200, 32, 28, 28]``; the judge scores every candidate's strokes).
+    Where a gradient is wanted it is ``F.max_pool2d`` itself: its gradient goes to one element
+    of a tie, ``torch.maximum``'s is split between them, and training must not change."""
+    if torch.is_grad_enabled() and x.requires_grad:
+        return F.max_pool2d(x, 2)
+    x = x[..., :x.shape[-2] // 2 * 2, :x.shape[-1] // 2 * 2]  # max_pool2d drops an odd last row / column
+    x = torch.maximum(x[..., 0::2], x[..., 1::2])
+    return torch.maximum(x[..., 0::2, :], x[..., 1::2, :])
+
+
 class GlyphClassifier(nn.Module):
     """conv(32, 3x3) - pool - conv(64, 3x3) - pool - fc(128) - fc(n_classes)."""
 
@@ -39,8 +53,8 @@ class GlyphClassifier(nn.Module):
 
     def features(self, x: torch.Tensor) -> torch.Tensor:
         """Penultimate activations ``[B, 128]``: the feature space of FID and KID."""
-        x = F.max_pool2d(F.relu(self.conv1(x)), 2)
-        x = F.max_pool2d(F.relu(self.conv2(x)), 2)
+        x = max_pool_2x2(F.relu(self.conv1(x)))
+        x = max_pool_2x2(F.relu(self.conv2(x)))
         return F.relu(self.fc1(x.flatten(1)))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:

@@ -6,11 +6,13 @@ trained so differed from the one-thread judge by up to 0.1 in a weight (every fl
 the strokes studies moved with it); whichever program filled the cache first decided every
 later study's numbers.  And a training that reseeds torch left the run that trained the judge
 on another random stream than the runs that load it.
+
+And the judge's fast pooling (sim.classifier.max_pool_2x2) gives max_pool2d's numbers exactly.
 """
 import numpy as np
 import torch
 
-from sim.classifier import cached_classifier
+from sim.classifier import GlyphClassifier, cached_classifier, max_pool_2x2
 from sim.datasets import mnist_5k
 
 
@@ -77,3 +79,29 @@ def test_two_processes_that_want_one_judge_at_once_train_it_once(tmp_path):
     a, b = (torch.load(tmp_path / f"out{i}.pt", weights_only=True) for i in range(2))
     assert all(torch.equal(a[k], b[k]) for k in a)
     assert not list(path.parent.glob("*.tmp*"))
+
+
+def test_fast_pooling_is_max_pool2d_exactly_and_training_keeps_its_gradient():
+    """Outside autograd, max_pool_2x2 is two strided maxima: the same numbers as F.max_pool2d
+    (odd sizes drop their last row and column, ties and NaN as it has them); where a gradient
+    is wanted it is F.max_pool2d, whose gradient goes to one element of a tie."""
+    import torch.nn.functional as F
+
+    g = torch.Generator().manual_seed(0)
+    for shape in [(200, 32, 28, 28), (7, 10, 24, 24), (3, 2, 7, 9), (2, 1, 3, 2)]:
+        x = torch.randn(shape, generator=g)
+        x[x < -0.5] = 0.0  # ties, as after a relu
+        x[0, 0, 0, 0] = float("nan")
+        with torch.no_grad():
+            fast = max_pool_2x2(x)
+        torch.testing.assert_close(fast, F.max_pool2d(x, 2), rtol=0, atol=0, equal_nan=True)
+    tie = torch.ones(1, 1, 2, 2, requires_grad=True)
+    max_pool_2x2(tie).sum().backward()
+    assert tie.grad.sum() == 1 and tie.grad.max() == 1  # one element takes the gradient, as max_pool2d's
+    judge = GlyphClassifier(3).eval()
+    images = torch.rand(16, 1, 28, 28, generator=g)
+    with torch.no_grad():
+        got = judge.features(images)
+        want = F.relu(judge.fc1(F.max_pool2d(F.relu(judge.conv2(F.max_pool2d(F.relu(judge.conv1(images)), 2))), 2)
+                                .flatten(1)))
+    assert torch.equal(got, want)

@@ -167,6 +167,35 @@ def test_the_kept_generator_writes_its_own_strokes_again_after_training(bench):
     assert len(set(r["kept_fids"])) == 4
 
 
+def test_held_out_scores_only_where_read_change_no_number(bench):
+    """``evaluate_all`` false (the default) writes held-out strokes at temperature 1, at the start
+    and at the stages only; a candidate elsewhere is scored on validation alone (NaN held-out).
+    Here the kept one is such a candidate (G at epoch 20, not a stage, at temperature 0.25): its
+    held-out scores come from the same strokes written again after training, so every number,
+    the summary's included, equals those of a run that scores every candidate."""
+    kw = dict(types="horizontal", epochs=30, checkpoints=6, n_eval=40, temperatures="1,0.25", kept_draws=2,
+              progress=False, imitation=30, imitation_pool=256, seed=2)
+    cfgs = [gan_study.StrokesGanConfig(evaluate_all=every, **kw) for every in (True, False)]
+    full, lean = (gan_study.train_type(c, bench, "horizontal", FastWriter(n_points=c.T_N).write) for c in cfgs)
+    chosen = (lean["chosen"]["iteration"], lean["chosen"]["generator"], lean["chosen"]["temperature"])
+    assert chosen == (20, "G", 0.25) and lean["chosen"] == full["chosen"]
+    assert lean["kept_fids"] == full["kept_fids"]
+    np.testing.assert_array_equal(lean["kept"].images, full["kept"].images)
+    assert len(full["checkpoints"]) == len(lean["checkpoints"]) == 7 * 2 * 2  # G and its average
+    blanks = 0
+    for a, b in zip(full["checkpoints"], lean["checkpoints"]):
+        if b["temperature"] != 1.0 and b["iteration"] not in (0, 5, 15, 30) and (b["iteration"], b["generator"], b["temperature"]) != chosen:
+            blanks += 1
+            assert all(np.isnan(b[k]) and not np.isnan(a[k]) for k in ("fid", "accuracy", "empty"))
+            assert {k: v for k, v in a.items() if k not in ("fid", "accuracy", "empty")} == \
+                   {k: v for k, v in b.items() if k not in ("fid", "accuracy", "empty")}
+        else:
+            assert a == b
+    assert blanks == 5  # epochs 10, 20 (the average) and 25 at temperature 0.25
+    drop = lambda rows: [{k: v for k, v in r.items() if k != "seconds"} for r in rows]  # noqa: E731
+    assert drop(gan_study.summarise(cfgs[0], bench, [full])) == drop(gan_study.summarise(cfgs[1], bench, [lean]))
+
+
 @pytest.mark.parametrize("reference", ["validation", "train+validation"])
 def test_model_selection_never_reads_the_held_out_split(bench, reference):
     """Train twice, the second time with every held-out image replaced by noise: the same

@@ -54,6 +54,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from hitl.strokes.adversarial import AdversarialHyper, AdversarialLearner, Written, with_minibatch
+from sim.classifier import max_pool_2x2
 from sim.strokes.loop_camera import LoopCamera
 
 
@@ -124,8 +125,8 @@ class CnnDiscriminator(nn.Module):
         self.fc2 = nn.Linear(width, 1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        x = F.relu(F.max_pool2d(self.conv1(x), 2))
-        x = F.relu(F.max_pool2d(self.conv2(x), 2))
+        x = F.relu(max_pool_2x2(self.conv1(x)))
+        x = F.relu(max_pool_2x2(self.conv2(x)))
         return self.fc2(self.minibatch(F.relu(self.fc1(x.flatten(1))))).squeeze(-1)
 
 

@@ -63,6 +63,8 @@ class StrokeStudyConfig:
     per_type: int = 800  # real strokes per type (paper 001: "more than 500"): 500 train, 100 validation, 200 held out
     n_eval: int = 200  # strokes written per checkpoint for FID/KID/accuracy (= held-out per type)
     kept_draws: int = 10  # sets of n_eval strokes the kept generator writes after training: the mean of their FIDs (ours)
+    evaluate_all: bool = False  # held-out scores for every candidate (the oracle over candidates, for analyses);
+    # false: for those at temperature 1 (the curves), at the start and the stages, and for the kept one (the same numbers)
     checkpoints: int = 20  # evaluations after the start, evenly spaced (the candidates of model selection)
     writer: str = "fast"  # "fast" or "arm"
     data_seed: int = 0  # which KanjiVG strokes, their split and the judge: fixed across learner seeds

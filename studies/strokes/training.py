@@ -163,7 +163,11 @@ def train_stroke_type(cfg, bench: StrokeBench, name: str, make_learner, bar=None
     ``cfg.temperature_list``'s sampling temperatures: strokes for the validation FID and variety
     (stream ``"validation"``), which :class:`Selection` reads, and ``cfg.n_eval`` strokes (stream
     ``"evaluation"``) scored against the held-out real strokes for the report
-    (:meth:`StrokeBench.evaluate`, and ``measures(learner, net)``'s entries, if given).
+    (:meth:`StrokeBench.evaluate`, and ``measures(learner, net)``'s entries, if given).  The
+    held-out strokes are written at temperature 1 (the curves), at the start and the stages
+    (their figures), and, with ``cfg.evaluate_all``, everywhere; a candidate kept where they were
+    not gets its scores from :func:`kept_sets`, which writes the same strokes again.  Nothing
+    here is random beyond its own stream, so this changes no number but the blanks.
 
     Returns the type's history (per epoch), checkpoints (one row per checkpoint, generator and
     temperature), ``chosen`` (the kept generator's iteration, name, temperature and validation
@@ -190,6 +194,7 @@ def train_stroke_type(cfg, bench: StrokeBench, name: str, make_learner, bar=None
     epochs = cfg.epochs_for(name)
     marks = set(stage_points(epochs, cfg.checkpoints))
     at = stages(epochs, cfg.checkpoints)
+    every_temperature = {0, *at.values()}  # held-out scores at each temperature here (the stages' figures)
     select = Selection(cfg.select, epochs, "EMA" in learner.generators(), cfg.select_variety)
     hist = {k: [] for k in HISTORY}
     checks, staged = [], {}
@@ -200,11 +205,13 @@ def train_stroke_type(cfg, bench: StrokeBench, name: str, make_learner, bar=None
                 extra = measures(learner, net) if measures else {}
                 for temperature in cfg.temperature_list:
                     val_scores = validation_scores(cfg, bench, name, learner, net, temperature)
-                    written = learner.generate(cfg.n_eval, net=net, temperature=temperature,
-                                               gen=torch_generator(cfg.seed, name, "evaluation"))
+                    written, held_out = None, UNSCORED
+                    if cfg.evaluate_all or temperature == 1.0 or it in every_temperature:
+                        written = learner.generate(cfg.n_eval, net=net, temperature=temperature,
+                                                   gen=torch_generator(cfg.seed, name, "evaluation"))
+                        held_out = bench.evaluate(name, written.images, seed=reference)
                     row = {"iteration": it, "generator": label, "temperature": temperature,
-                           "val_fid": val_scores["fid"], "val_variety": val_scores["variety"],
-                           **bench.evaluate(name, written.images, seed=reference), **extra}
+                           "val_fid": val_scores["fid"], "val_variety": val_scores["variety"], **held_out, **extra}
                     checks.append(row)
                     select.offer(it, label, val_scores["fid"], val_scores["variety"], written, temperature,
                                  snapshot=lambda n=net: {k: v.detach().clone() for k, v in n.state_dict().items()})
@@ -224,26 +231,39 @@ def train_stroke_type(cfg, bench: StrokeBench, name: str, make_learner, bar=None
             bar.update(1)
     chosen = select.chosen
     written = {s: staged[it, chosen["generator"], chosen["temperature"]] for s, it in at.items()}
+    kept, sets = kept_sets(cfg, bench, name, learner, select, reference)
+    if select.kept is None:  # a candidate scored on validation only: its held-out scores are its first set's
+        next(x for x in checks if (x["iteration"], x["generator"], x["temperature"]) ==
+             (chosen["iteration"], chosen["generator"], chosen["temperature"])).update(sets[0])
     return {"name": name, "epochs": epochs, "history": hist, "checkpoints": checks, "stage_at": at,
-            "stages": written, "final": written["final"], "chosen": chosen, "kept": select.kept, "reference": reference,
-            "imitation": imitation, "kept_fids": kept_fids(cfg, bench, name, learner, select, reference),
-            "seconds": time.time() - t0}
+            "stages": written, "final": written["final"], "chosen": chosen,
+            "kept": kept if select.kept is None else select.kept, "reference": reference, "imitation": imitation,
+            "kept_fids": [x["fid"] for x in sets], "seconds": time.time() - t0}
 
 
-def kept_fids(cfg, bench: StrokeBench, name: str, learner, select: Selection, reference: int) -> list[float]:
-    """The held-out FID of ``cfg.kept_draws`` sets of ``cfg.n_eval`` strokes that the kept
-    generator writes (its weights as :class:`Selection` snapshotted them, at its temperature):
-    the first from the stream every checkpoint's evaluation draws (``"evaluation"``: the kept
-    candidate's own ``fid``, again), then ``("evaluation", k)``.  One set's FID is a noisy
-    estimate (the floor is a mean over sets for that reason, :meth:`StrokeBench.real_floor`);
-    the mean of these is the same quantity, FID at ``n_eval`` strokes, with that noise averaged
-    out.  Nothing reads them to decide anything."""
+# a candidate's held-out scores where they were not computed (cfg.evaluate_all false; checkpoints.csv's blanks)
+UNSCORED = {"fid": float("nan"), "accuracy": float("nan"), "empty": float("nan")}
+
+
+def kept_sets(cfg, bench: StrokeBench, name: str, learner, select: Selection, reference: int) -> tuple:
+    """``cfg.kept_draws`` sets of ``cfg.n_eval`` strokes that the kept generator writes (its
+    weights as :class:`Selection` snapshotted them, at its temperature) and their held-out
+    scores (:meth:`StrokeBench.evaluate`): the first set from the stream every checkpoint's
+    evaluation draws (``"evaluation"``: the kept candidate's own strokes and scores, again),
+    then ``("evaluation", k)``.  Returns the first set's strokes and every set's scores.  One
+    set's FID is a noisy estimate (the floor is a mean over sets for that reason,
+    :meth:`StrokeBench.real_floor`); the mean of these is the same quantity, FID at ``n_eval``
+    strokes, with that noise averaged out.  Nothing reads them to decide anything."""
     net = copy.deepcopy(learner.G)
     net.load_state_dict(select.kept_snapshot)
     t = select.chosen["temperature"]
-    return [bench.evaluate(name, learner.generate(cfg.n_eval, net=net, temperature=t, gen=torch_generator(
-        cfg.seed, name, "evaluation", *((k,) if k else ()))).images, seed=reference)["fid"]
-        for k in range(cfg.kept_draws)]
+    first, scores = None, []
+    for k in range(cfg.kept_draws):
+        written = learner.generate(cfg.n_eval, net=net, temperature=t,
+                                   gen=torch_generator(cfg.seed, name, "evaluation", *((k,) if k else ())))
+        first = written if first is None else first
+        scores.append(bench.evaluate(name, written.images, seed=reference))
+    return first, scores
 
 
 def train_types(cfg, train_one, desc: str, close) -> list[dict]:
