@@ -47,8 +47,9 @@ the default here is a twentieth of each but at least 800 (``epoch_scale = 0.05``
 800``: 4,900 epochs in all, 0.08 of the paper's; a tenth, 7,050 epochs, until 2026-12-24, fifth
 session: on seeds 0 / 3 / 4 the three long types' kept epochs lay within the new count in 7 of
 the 9 type-seeds, and the kept strokes' FID held, README),
-which runs in about ten minutes on the AMD machine's two CPU cores (two worker processes,
-``--workers``), fifteen with the pool of 256 and a tenth of the epochs.
+which runs in ten to twelve minutes on the AMD machine's two CPU cores (two worker processes,
+``--workers``; 688 s on seed 0 on a day the code before, which wrote held-out strokes at every
+candidate, took 735 s), fifteen with the pool of 256 and a tenth of the epochs.
 ``--epoch_scale 1 --min_epochs 1`` is the paper's schedule.
 
 Report (``out/``): ``report.md``; ``summary.csv`` (per type, for the generator kept by model
@@ -57,7 +58,8 @@ the start's (untrained, or cloned) and the last epoch's beside it, and its mean 
 strokes the kept generator writes after training, the real-vs-real floor, KID, judge accuracy,
 variety, distinct images of 64, thickness along the stroke, point order, G's entropy given z);
 ``checkpoints.csv`` (every checkpoint, G and its moving average: validation and held-out
-scores); ``history.csv`` (D's loss and outputs per epoch); ``findings.json`` (the summary, issue
+scores, the latter blank at temperatures below 1 away from the start and the stages unless
+``--evaluate_all true``); ``history.csv`` (D's loss and outputs per epoch); ``findings.json`` (the summary, issue
 20's goals per type, what selection gains, wall and CPU time, the settings); figures
 ``stages.png`` (Fig. 4: samples at the early, middle and final stage), ``discriminator.png``
 (Fig. 6), ``final_samples.png`` (Fig. 7: the kept generator's strokes next to real ones),

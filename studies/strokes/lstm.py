@@ -32,14 +32,15 @@ segment in the physics simulation (about 20x slower than the fast writer; use fe
 
 Scale: paper 002 does not give its number of epochs (paper 001, its predecessor, trains 5,000 to
 18,000 per type); the default, 900 epochs per type at batch 64 after 1,500 cloning steps, runs in about nine minutes
-on two CPU cores of the Xeon, twelve on the AMD machine (two worker processes, ``--workers``).
+on two CPU cores of the Xeon, twelve on the AMD machine (two worker processes, ``--workers``; 700 s on
+seed 0 on a day the code before, which wrote held-out strokes at every candidate, took 819 s).
 
 Report (``out/``): ``report.md``; ``summary.csv`` (per type, for the generator kept by model
 selection on the validation split: its epoch and kind, FID against held-out real strokes with
 the start's (untrained, or cloned) and the last epoch's beside it, and its mean over ``kept_draws`` sets of
 strokes the kept generator writes after training, the real-vs-real floor, KID, judge accuracy,
 variety, distinct images of 64, thickness along the stroke, the fraction written in KanjiVG's
-point order); ``checkpoints.csv``; ``history.csv``; ``findings.json`` (with issue 20's goals per
+point order); ``checkpoints.csv`` (held-out scores blank where the GAN's are); ``history.csv``; ``findings.json`` (with issue 20's goals per
 type, what selection gains, wall and CPU time); figures ``loops.png`` (Fig. 6: the image after
 each loop, early / middle / final stage), ``stages.png``, ``discriminator.png`` (Fig. 7),
 ``final_samples.png`` (Fig. 8: ten strokes of the kept generator per type next to real ones),
