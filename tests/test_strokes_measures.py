@@ -184,7 +184,8 @@ def test_held_out_scores_only_where_read_change_no_number(bench):
     assert len(full["checkpoints"]) == len(lean["checkpoints"]) == 7 * 2 * 2  # G and its average
     blanks = 0
     for a, b in zip(full["checkpoints"], lean["checkpoints"]):
-        if b["temperature"] != 1.0 and b["iteration"] not in (0, 5, 15, 30) and (b["iteration"], b["generator"], b["temperature"]) != chosen:
+        key = (b["iteration"], b["generator"], b["temperature"])
+        if b["temperature"] != 1.0 and b["iteration"] not in (0, 5, 15, 30) and key != chosen:  # not a stage
             blanks += 1
             assert all(np.isnan(b[k]) and not np.isnan(a[k]) for k in ("fid", "accuracy", "empty"))
             assert {k: v for k, v in a.items() if k not in ("fid", "accuracy", "empty")} == \
