@@ -98,7 +98,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", help="checkpoint folder (default: the log's path without its suffix)")
     ap.add_argument("--run-seed", type=int, default=0, help="the run's seed: initial G, D, H and pairs")
     ap.add_argument("--replay", action="store_true", help="retrain from the log without asking")
-    ap.add_argument("--color", default="auto", choices=("auto", "truecolor", "256", "none"))
+    ap.add_argument("--color", default="auto", choices=("auto", "truecolor", "256", "none"),
+                    help="how the pair is drawn: auto (from the terminal), truecolor, 256 colours or none")
     ap.add_argument("--scale", default="auto", help="character cells per pixel, or auto")
     ap.add_argument("--png-dir", help="where s saves pairs as PNG (default: OUT/pairs)")
     ap.add_argument("--config", help="TOML/JSON file with a [hitl] table")

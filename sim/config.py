@@ -12,8 +12,13 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
+import inspect
+import io
 import json
 import math
+import textwrap
+import tokenize
 import tomllib
 from dataclasses import fields
 from pathlib import Path
@@ -118,15 +123,79 @@ def check_sections(path, sections: Iterable[str]) -> None:
             raise ConfigError(f"{path}: [{name}] must be a table; got {data[name]!r}")
 
 
-def add_dataclass_args(parser: argparse.ArgumentParser, cls, prefix: str = "") -> None:
-    """One ``--field`` option per dataclass field (default None: 'not given').  A boolean field's
-    option may stand alone for true (``--quiet`` is ``--quiet true``)."""
+def option_name(field: str, prefix: str = "") -> str:
+    """The command-line spelling of a field: lower-case-with-hyphens, the papers' symbols kept
+    (``efficiency_users`` is ``--efficiency-users``; ``N_p`` under ``hitl-`` is ``--hitl-N-p``)."""
+    return f"--{prefix}{field.replace('_', '-')}"
+
+
+@functools.cache
+def field_docs(cls) -> dict[str, str]:
+    """Each field's meaning, read from the comment on its line in the class's source and the
+    standalone comment lines that continue it (a ``#`` followed by at least two spaces, aligned
+    under the first); a subclass's comment overrides its base's."""
+    out: dict[str, str] = {}
+    for klass in reversed(cls.__mro__):
+        if dataclasses.is_dataclass(klass) and klass is not cls:
+            out.update(field_docs(klass))
+    try:
+        src = textwrap.dedent(inspect.getsource(cls))
+    except (OSError, TypeError):
+        return out
+    names = {f.name for f in fields(cls)}
+    docs: dict[str, list[str]] = {}
+    current, line_start, depth = None, True, 0
+    for tok in tokenize.generate_tokens(io.StringIO(src).readline):
+        depth += {tokenize.INDENT: 1, tokenize.DEDENT: -1}.get(tok.type, 0)
+        if tok.type == tokenize.COMMENT:
+            text = tok.string[1:]
+            standalone = not tok.line[: tok.start[1]].strip()
+            if current and (not standalone or text.startswith("  ")):
+                docs[current].append(text.strip())
+            elif standalone:
+                current = None
+        elif line_start and tok.type == tokenize.NAME:  # a statement of the class body, or deeper
+            current = tok.string if depth == 1 and tok.string in names else None
+            if current:
+                docs[current] = []
+        if tok.type not in (tokenize.COMMENT, tokenize.NL):
+            line_start = tok.type in (tokenize.NEWLINE, tokenize.INDENT, tokenize.DEDENT)
+    return out | {k: " ".join(v) for k, v in docs.items() if v}
+
+
+def add_dataclass_args(parser: argparse.ArgumentParser, cls, prefix: str = "", title: str | None = None) -> None:
+    """One option per dataclass field (default None: 'not given'), spelt by :func:`option_name`,
+    its help the field's comment and its default.  A boolean field's option may stand alone
+    for true (``--quiet`` is ``--quiet true``).  ``cls.OPTION_GROUPS`` (a class variable: group
+    title -> field names) sorts the options into groups of the help; the other fields go into
+    one group, ``title`` (default: the class's name)."""
     hints = get_type_hints(cls)
+    docs = field_docs(cls)
+    groups: dict[str, argparse._ArgumentGroup] = {}
+    where = {name: g for g, names in getattr(cls, "OPTION_GROUPS", {}).items() for name in names}
+
+    def group(name):
+        if isinstance(parser, argparse._ArgumentGroup):  # a group given: its options stay in it
+            return parser
+        if name not in groups:
+            groups[name] = parser.add_argument_group(name)
+        return groups[name]
+
     for f in fields(cls):
         flag = hints.get(f.name) is bool
-        parser.add_argument(f"--{prefix}{f.name}", dest=f"{prefix}{f.name}", default=None,
-                            **({"nargs": "?", "const": "true"} if flag else {}),
-                            help=f"{cls.__name__}.{f.name} (default {f.default!r})")
+        doc = docs.get(f.name, "").rstrip(".")
+        default = f.default if f.default is not dataclasses.MISSING else None
+        shown = "''" if default == "" else str(default).lower() if isinstance(default, bool) else default
+        help_ = f"{doc} (default {shown})" if doc else f"(default {shown})"
+        group(where.get(f.name, title or cls.__name__)).add_argument(
+            option_name(f.name, prefix), dest=f"{prefix}{f.name}", default=None,
+            **({"nargs": "?", "const": "true", "metavar": "BOOL"} if flag
+               else {"metavar": _metavar(hints.get(f.name))}),
+            help=help_.replace("%", "%%"))
+
+
+def _metavar(t) -> str:
+    return {int: "INT", float: "X", str: "TEXT"}.get(t, "VALUE")
 
 
 def resolve(cls, args: argparse.Namespace, section: str | None = None, prefix: str = "", base=None):
@@ -151,5 +220,5 @@ def resolve(cls, args: argparse.Namespace, section: str | None = None, prefix: s
             try:
                 mapping[f.name] = _coerce(cls, f.name, v)
             except ConfigError as exc:
-                raise ConfigError(f"--{prefix}{f.name}: {exc}") from None
+                raise ConfigError(f"{option_name(f.name, prefix)}: {exc}") from None
     return from_mapping(cls, mapping, base=base)

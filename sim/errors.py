@@ -74,6 +74,7 @@ class Parser(argparse.ArgumentParser):
     """An argument parser whose own errors are one line too (and that knows ``--debug``)."""
 
     def __init__(self, *args, **kwargs):
+        kwargs.setdefault("allow_abbrev", False)  # --user is not --users: an option is spelt whole
         super().__init__(*args, **kwargs)
         self.add_argument("--debug", action="store_true", help="show the traceback of an error")
 

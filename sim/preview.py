@@ -5,7 +5,6 @@ Renders, through the fast writer and W(.), random trajectories and hand-made one
 """
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 import numpy as np
@@ -68,10 +67,12 @@ def preview(out: Path, writer: str = "fast", seed: int = 0, n_random: int = 8) -
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", type=Path, default=Path("out/preview.png"))
-    ap.add_argument("--writer", default="fast", choices=["fast", "arm"])
-    ap.add_argument("--seed", type=int, default=0)
+    from sim.errors import Parser
+
+    ap = Parser(prog="python -m sim.preview", description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=Path("out/preview.png"), help="the PNG (default out/preview.png)")
+    ap.add_argument("--writer", default="fast", choices=["fast", "arm"], help="the writer (default fast)")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the random trajectories shown (default 0)")
     args = ap.parse_args(argv)
     print(preview(args.out, args.writer, args.seed))
 

@@ -41,7 +41,7 @@ class CloneConfig:
         if Path(self.out).suffix.lower() not in (".toml", ".json"):
             raise ConfigError(f"--out {self.out}: a panel file must end in .toml or .json")
         if not 0.0 < self.held_out < 1.0:
-            raise ConfigError(f"--held_out must lie in (0, 1); got {self.held_out}")
+            raise ConfigError(f"--held-out must lie in (0, 1); got {self.held_out}")
 
 
 def read_answers(log, user: str):

@@ -28,7 +28,7 @@ import fnmatch
 import json
 import math
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
@@ -192,7 +192,8 @@ MODELS: dict[str, BenchModel] = {
     "autoencoder": _autoencoder(16),
     "descriptors": BenchModel("Bradley-Terry over [f, f^2] of the oracles' style descriptors (reads them)",
                               True, _descriptors),
-    "constant": BenchModel("every image alike (P = 0.5)", False, lambda seeds, runs, cfg, oracles: ConstantModel(len(runs))),
+    "constant": BenchModel("every image alike (P = 0.5)", False,
+                           lambda seeds, runs, cfg, oracles: ConstantModel(len(runs))),
     "utility": BenchModel("told the oracle's true utility (the ceiling)", True,
                           lambda seeds, runs, cfg, oracles: UtilityModel(oracles, [r.numeral for r in runs])),
 }
@@ -227,7 +228,8 @@ def calibration(p_left: np.ndarray, left: np.ndarray, bins: int = 10) -> dict:
     y = left.astype(np.float64)
     p = np.clip(p_left, 1e-6, 1 - 1e-6)
     idx = np.minimum((p_left * bins).astype(int), bins - 1)
-    ece = sum(abs(p_left[idx == b].mean() - y[idx == b].mean()) * np.mean(idx == b) for b in range(bins) if (idx == b).any())
+    ece = sum(abs(p_left[idx == b].mean() - y[idx == b].mean()) * np.mean(idx == b)
+              for b in range(bins) if (idx == b).any())
     return {"log_loss": float(-np.mean(y * np.log(p) + (1 - y) * np.log(1 - p))),
             "brier": float(np.mean((p_left - y) ** 2)), "ece": float(ece)}
 
@@ -288,7 +290,8 @@ def benchmark(runs: list[RunAnswers], models: list[str], cfg: HitlConfig, oracle
             cpu = (time.process_time() - t) / len(got)
             rows += [{"model": name, **g, "cpu_seconds": cpu} for g in got]
             if progress:
-                print(f"  {name}: runs {lo + 1}-{lo + len(got)} of {len(runs)} in {cpu * len(got):.1f} CPU s", flush=True)
+                print(f"  {name}: runs {lo + 1}-{lo + len(got)} of {len(runs)} in {cpu * len(got):.1f} CPU s",
+                      flush=True)
     return rows
 
 
@@ -306,7 +309,8 @@ def summary(rows: list[dict]) -> dict:
     out = {}
     for name in dict.fromkeys(r["model"] for r in rows):
         mine = [r for r in rows if r["model"] == name]
-        by_user = {u: _mean(r["agreement"] for r in mine if r["user"] == u) for u in dict.fromkeys(r["user"] for r in mine)}
+        by_user = {u: _mean(r["agreement"] for r in mine if r["user"] == u)
+                   for u in dict.fromkeys(r["user"] for r in mine)}
         agreements = [v for v in by_user.values() if v == v]
         out[name] = {**{c: _mean(r[c] for r in mine) for c in COLUMNS}, "runs": len(mine),
                      "min_user_agreement": min(agreements) if agreements else math.nan, "by_user": by_user,
@@ -342,7 +346,7 @@ def main(argv=None) -> int:
     ap = Parser(prog="python -m studies.preference_bench",
                 description="Compare preference models on the answers of a comparison log.")
     ap.add_argument("--log", required=True, help="a comparison log (comparisons.sqlite)")
-    ap.add_argument("--make_mnist_log", default="", metavar="NUMERALS",
+    ap.add_argument("--make-mnist-log", default="", metavar="NUMERALS",
                     help="first write LOG (a new file): the panel's oracles answering 290 random pairs of MNIST "
                          "digits per user and numeral, e.g. 3,7")
     ap.add_argument("--models", default="cnn,eigendigits,descriptors,constant,utility",
@@ -350,8 +354,8 @@ def main(argv=None) -> int:
     ap.add_argument("--runs", default="", help="comma-separated glob patterns of run names (default: all)")
     ap.add_argument("--users", default="", help="comma-separated users (default: all)")
     ap.add_argument("--panel", default="", help="the panel file whose oracles answered (default: the default ten)")
-    ap.add_argument("--holdout_every", type=int, default=4, help="hold out every n-th answer of a run")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--holdout-every", type=int, default=4, help="hold out every n-th answer of a run")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the held-out split and the models (default 0)")
     ap.add_argument("--out", default="", help="folder for preference_bench.md / .csv / .json")
     ap.add_argument("--config", default="", help="a TOML/JSON file with a [hitl] table (H's training settings)")
     add_dataclass_args(ap.add_argument_group("H's training (HitlConfig: h_steps, h_batch, ensemble, lr_H, "
@@ -363,15 +367,16 @@ def main(argv=None) -> int:
         if bad or not models:
             raise UserError(f"unknown model(s) {', '.join(bad) or '(none given)'}; known: {', '.join(MODELS)}")
         if args.holdout_every < 2:
-            raise UserError(f"--holdout_every must be at least 2; got {args.holdout_every}")
+            raise UserError(f"--holdout-every must be at least 2; got {args.holdout_every}")
         cfg = resolve(HitlConfig, args, section="hitl", prefix="hitl-")
         if args.make_mnist_log:
             try:
                 numerals = [int(n) for n in args.make_mnist_log.split(",")]
             except ValueError:
-                raise UserError(f"--make_mnist_log takes comma-separated numerals; got {args.make_mnist_log!r}") from None
+                raise UserError(f"--make-mnist-log takes comma-separated numerals; "
+                                f"got {args.make_mnist_log!r}") from None
             if not numerals or any(not 0 <= n <= 9 for n in numerals):
-                raise UserError(f"--make_mnist_log takes numerals 0-9; got {args.make_mnist_log!r}")
+                raise UserError(f"--make-mnist-log takes numerals 0-9; got {args.make_mnist_log!r}")
             mnist_log(args.log, numerals, args.panel, seed=args.seed)
         runs = load_answers(args.log, args.runs, args.users, min_answers=2 * args.holdout_every)
         oracles = panel_oracles(runs, args.panel)

@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sim.config import ConfigError, add_dataclass_args, check_sections, resolve
+from sim.config import ConfigError, add_dataclass_args, check_sections, option_name, resolve
 from sim.errors import Parser, one_error_path
 
 BEHAVIOURS = ("position_bias", "fatigue", "drift", "inconsistency", "skip")
@@ -48,22 +48,22 @@ METRICS = (("win_rate", "own-model win rate vs without preference"),
 class RaterNoiseConfig:
     panel: str = ""  # panel file ("" = the default ten users)
     users: str = "Ada,Ben,Cleo"  # the users of every study (at least two: the divergence needs them)
-    numerals: str = "3"
+    numerals: str = "3"  # comma-separated numerals of every study
     seeds: str = "0,1"  # two seeds: the intra-user noise of the divergence ratio
     scale: float = 0.25  # fraction of the paper's T and H (0.25: T = 200, H = 125, 70 answers per run)
     samples: int = 128  # final samples per run for FID and the win rates
-    permutations: int = 200
-    behaviours: str = ",".join(BEHAVIOURS)
+    permutations: int = 200  # label permutations of the divergence ratio's test
+    behaviours: str = ",".join(BEHAVIOURS)  # comma-separated behaviours to vary, one at a time
     position_bias: str = "0.3,0.6"  # levels of each behaviour, beyond the baseline (off)
-    fatigue: str = "0.25,0.5"
-    drift: str = "1,3"
-    inconsistency: str = "0.1,0.3"
-    skip: str = "0.3,1"
-    groups: int = 2
-    workers: int = 2
-    seed: int = 0
-    out: str = "runs/rater_noise"
-    progress: bool = True
+    fatigue: str = "0.25,0.5"  # fatigue levels: mistakes added per 100 answers
+    drift: str = "1,3"  # drift levels: axis scales the targets move per 100 answers
+    inconsistency: str = "0.1,0.3"  # inconsistency levels: a repeated pair answered otherwise at this rate
+    skip: str = "0.3,1"  # skip levels: Neither when the utility gap is at most this
+    groups: int = 2  # training groups of every study (it fixes the numbers)
+    workers: int = 2  # processes training the groups (does not change the numbers)
+    seed: int = 0  # seed of every study's evaluation
+    out: str = "runs/rater_noise"  # the folder of the report and of every study
+    progress: bool = True  # progress on stderr
 
     def __post_init__(self):
         unknown = [b for b in self.behaviour_list() if b not in BEHAVIOURS]
@@ -85,12 +85,13 @@ class RaterNoiseConfig:
         try:
             levels = [float(x) for x in str(text).split(",") if x.strip()]
         except ValueError:
-            raise ConfigError(f"--{behaviour}: levels must be comma-separated numbers; got {text!r}") from None
+            raise ConfigError(f"{option_name(behaviour)}: levels must be comma-separated numbers; "
+                              f"got {text!r}") from None
         lo = -MOST[behaviour] if behaviour in ("position_bias", "drift") else 0.0
         bad = [v for v in levels if not (np.isfinite(v) and lo <= v <= MOST[behaviour] and v != 0.0)]
         if not levels or bad:
-            raise ConfigError(f"--{behaviour}: levels must be non-zero numbers in [{lo:g}, {MOST[behaviour]:g}] "
-                              f"(0 is the baseline); got {text!r}")
+            raise ConfigError(f"{option_name(behaviour)}: levels must be non-zero numbers "
+                              f"in [{lo:g}, {MOST[behaviour]:g}] (0 is the baseline); got {text!r}")
         return levels
 
     def study(self, out, panel: str):

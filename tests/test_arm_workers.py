@@ -16,7 +16,7 @@ from tests_support import InkRater, train_recording_batches
 CFG = HitlConfig(T=4, H=1, S=2, K=2, N=8, d_batch=4, h_steps=2, writer="arm", seed=3)
 SPECS = [RunSpec("ink/1", 1, user="ink", seed=0), RunSpec("nopref/7", 7, preference=False, seed=0)]
 
-pytestmark = pytest.mark.filterwarnings("ignore:SharedMemWeightSyncScheme:FutureWarning")
+pytestmark = [pytest.mark.filterwarnings("ignore:SharedMemWeightSyncScheme:FutureWarning"), pytest.mark.slow]
 
 
 def _train(cfg=CFG, num_workers=2):
@@ -83,7 +83,7 @@ def test_the_writer_must_be_the_arm_and_the_batch_split_evenly():
 
 
 def test_arm_workers_feed_the_study_through_a_multisync_collector(tmp_path):
-    """--writer arm --arm_workers 2 (no --ray): each group's learner is fed by two arm worker
+    """--writer arm --arm-workers 2 (no --ray): each group's learner is fed by two arm worker
     processes of this machine; the study runs to its report, and again to the same findings."""
     import json
 

@@ -25,7 +25,7 @@ from hitl.feedback import Answer, Query, answer_all
 from hitl.log import ComparisonLog, LogError, LoggedSource
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-TINY = ["--T", "12", "--H", "2", "--S", "2", "--K", "2", "--N", "32", "--h_steps", "2"]
+TINY = ["--T", "12", "--H", "2", "--S", "2", "--K", "2", "--N", "32", "--h-steps", "2"]
 PROMPT = r"answer (\d+) of (\d+) (?:·|\|) iteration (\d+), pair (\d+) of (\d+)"
 
 
@@ -133,6 +133,7 @@ def test_s_saves_the_pair_as_a_png(first_session):
     np.testing.assert_array_equal(png[16:240:8, 16:240:8], 255 - np.round(row.left[0] * 255).astype(np.uint8))
 
 
+@pytest.mark.slow
 def test_a_killed_session_resumes_at_the_right_query_with_nothing_lost(first_session, tmp_path, monkeypatch, capsys):
     import shutil
 

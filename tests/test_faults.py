@@ -23,13 +23,15 @@ import uuid
 import numpy as np
 import pytest
 
+pytestmark = pytest.mark.slow  # long: real studies killed and resumed
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 FAULT_KILLS = 2  # kills of one study in the default run: one mid-session, one at a random time
 THOROUGH_CHAINS, THOROUGH_KILLS = 8, 4  # -m thorough: studies killed, and kills of each
 TINY = ["--users", "Ada", "--numerals", "1", "--seeds", "0,1", "--samples", "32", "--groups", "2", "--workers", "2",
-        "--efficiency_users", "0", "--permutations", "20", "--progress", "false", "--hitl-T", "16", "--hitl-H", "4",
-        "--hitl-S", "2", "--hitl-K", "4", "--hitl-N", "16", "--hitl-d_batch", "8", "--hitl-h_steps", "2",
-        "--hitl-checkpoint_every", "7"]
+        "--efficiency-users", "0", "--permutations", "20", "--progress", "false", "--hitl-T", "16", "--hitl-H", "4",
+        "--hitl-S", "2", "--hitl-K", "4", "--hitl-N", "16", "--hitl-d-batch", "8", "--hitl-h-steps", "2",
+        "--hitl-checkpoint-every", "7"]
 ANSWERS = 2 * 4 * 5  # two preference runs, K = 4, rounds at i = 6, 8, 10, 12, 14
 ROUND = 2 * 4  # the answers of a round, committed together (both preference runs train in one group)
 TAG = "WRITING_LAB_FAULT_TAG"

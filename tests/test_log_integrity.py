@@ -294,7 +294,7 @@ def test_ask_replay_always_retrains_and_verifies_whatever_its_folder_holds(tmp_p
     from tests_support import InkRater
 
     argv = ["--user", "Ada", "--numeral", "3", "--log", str(tmp_path / "ada.sqlite"), "--out", str(tmp_path / "ada"),
-            "--T", "10", "--H", "2", "--S", "2", "--K", "2", "--N", "16", "--h_steps", "2", "--replay"]
+            "--T", "10", "--H", "2", "--S", "2", "--K", "2", "--N", "16", "--h-steps", "2", "--replay"]
     cfg = HitlConfig(T=10, H=2, S=2, K=2, N=16, h_steps=2)
     spec = RunSpec.of("Ada", 3, 0)
     with ComparisonLog(tmp_path / "ada.sqlite", settings=session_settings(cfg, spec)) as log:

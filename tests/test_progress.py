@@ -111,7 +111,8 @@ def test_without_a_terminal_the_study_prints_a_plain_line_per_group_every_n_iter
             rec = _record(j, it, early=(0.1 * min(it, 11), min(it, 11)), late=(0.2 * max(it - 11, 0), max(it - 11, 0)),
                           stage="training" if it < 40 else "finished")
             rec.pid = 100 + k
-            rec.marks = [{"iteration": m, "time": time.time(), "d_fake": 0.5, "alpha": 0.0} for m in range(10, it + 1, 10)]
+            rec.marks = [{"iteration": m, "time": time.time(), "d_fake": 0.5, "alpha": 0.0}
+                         for m in range(10, it + 1, 10)]
             (tmp_path / j.dir / RECORD).write_text(json.dumps({**rec.__dict__, "costs": rec.costs.__dict__}))
         monitor.update()
     monitor.close()
@@ -222,7 +223,7 @@ def test_quiet_is_a_flag_and_progress_options_are_not_the_studys_identity(tmp_pa
     add_dataclass_args(ap, HitlConfig, prefix="hitl-")
     study, _ = parse_configs(ap.parse_args(["--quiet"]))
     assert study.quiet and not study.shows_progress()
-    loud, _ = parse_configs(ap.parse_args(["--quiet", "false", "--progress_every", "7"]))
+    loud, _ = parse_configs(ap.parse_args(["--quiet", "false", "--progress-every", "7"]))
     assert not loud.quiet and loud.shows_progress() and loud.progress_every == 7
     assert study_identity(study, HitlConfig()) == study_identity(loud, HitlConfig())
     with pytest.raises(ConfigError, match="progress_every"):
@@ -255,3 +256,55 @@ def test_the_learner_alone_names_its_runs_in_plain_lines_without_a_terminal(caps
     (line,) = err.splitlines()
     assert re.fullmatch(rf"\d{{4}}-\d\d-\d\d \d\d:\d\d:\d\d Algorithm 2, 1 runs \(users ink; numerals 3; seeds 7\): "
                         rf"iteration {PROGRESS_EVERY}/{PROGRESS_EVERY}, D\(fake\) \d\.\d\d, alpha \d\.\d\d", line)
+
+
+def test_the_late_cost_comes_from_the_cost_book_of_the_same_settings(tmp_path):
+    """A finished group keeps its measured late/early ratio under its settings; the next group of
+    those settings estimates its late iterations from it (not from the guess) until it measures
+    its own, and the study's line says which of the three the time left rests on."""
+    from hitl.progress import GUESS, MEASURED, RECORDED, CostBook, cost_key
+
+    book = CostBook(tmp_path / "costs.json")
+    key = cost_key(2, {**HitlConfig().identity(), "h_model": "cnn"})
+    assert key == cost_key(2, {**HitlConfig(T=50, H=20, seed=3).identity(), "h_model": "cnn"})  # T, H, seed: no
+    assert key != cost_key(4, {**HitlConfig().identity(), "h_model": "cnn"})  # the group's size: yes
+    assert book.ratio(key) is None
+    specs = ink_run_specs()
+    first = ProgressRecord(tmp_path / "a.json", "group", specs, T=8, H=3, S=2, start=0, book=book, key=key)
+    assert first.record.costs.late_source(2) == GUESS and first.record.costs.ratio == LATE_COST_PRIOR
+    for i, s in enumerate([1.0] * 4 + [3.0] * 4):  # measured: early 1 s, late 3 s
+        first.record.costs.add(i, 3, s)
+    assert first.record.costs.late_source(2) == MEASURED
+    first.stage("sampling")  # trained: the ratio goes into the book
+    assert book.ratio(key) == pytest.approx(3.0)
+    second = ProgressRecord(tmp_path / "b.json", "group", specs, T=8, H=3, S=2, start=0, book=book, key=key)
+    second.record.costs.add(0, 3, 0.5)
+    assert second.record.costs.late_source(2) == RECORDED and second.record.costs.per_iteration(2) == (0.5, 1.5)
+    (tmp_path / "costs.json").write_text("not json")  # an unreadable book informs nothing, and breaks nothing
+    assert CostBook(tmp_path / "costs.json").ratio(key) is None
+
+
+def test_the_time_left_says_when_it_is_a_guess(tmp_path):
+    jobs = [_job(tmp_path, k, T=40, H=10) for k in range(1)]
+    monitor = StudyMonitor(jobs, workers=1, mode="quiet")
+    monitor.records = {0: _record(jobs[0], 8, early=(0.8, 8))}  # before H: the late cost is the prior
+    assert "a guess" in monitor.eta_text()
+    monitor.records = {0: _record(jobs[0], 20, early=(1.0, 10), late=(4.0, 9))}  # one round measured
+    assert "a guess" not in monitor.eta_text() and "time left" in monitor.eta_text()
+    rec = _record(jobs[0], 8, early=(0.8, 8))
+    rec.costs.ratio_source = "as recorded for these settings"
+    monitor.records = {0: rec}
+    assert "a guess" not in monitor.eta_text()
+    assert "(as recorded for these settings)" in StudyMonitor._cost_text(rec)
+
+
+def test_a_rising_late_cost_is_read_from_the_recent_rounds():
+    from hitl.progress import RECENT
+
+    c = Costs()
+    c.add(0, 0, 1.0)
+    for i in range(1, 201):  # late iterations cost 1 s each at first, 3 s each from the 100th on
+        c.add(i, 0, 1.0 if i <= 100 else 3.0)
+    early, late = c.per_iteration(S=10)
+    assert early == 1.0 and late == pytest.approx(3.0)  # the mean over all late ones would be 2.0
+    assert len(c.recent_late) == RECENT

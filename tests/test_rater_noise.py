@@ -28,7 +28,7 @@ def test_each_behaviour_sets_what_the_table_says():
 
 @pytest.mark.parametrize("kw, message", [
     ({"behaviours": "position_bias,mood"}, "behaviours: unknown mood"),
-    ({"position_bias": "0.3,1.5"}, "--position_bias: levels must be non-zero numbers in [-0.999, 0.999]"),
+    ({"position_bias": "0.3,1.5"}, "--position-bias: levels must be non-zero numbers in [-0.999, 0.999]"),
     ({"inconsistency": "0"}, "(0 is the baseline)"),
     ({"fatigue": "a lot"}, "--fatigue: levels must be comma-separated numbers"),
     ({"users": "Ada"}, "the divergence ratio needs at least two users"),

@@ -51,7 +51,7 @@ def test_a_second_start_says_who_holds_the_study_folder(tmp_path, capsys):
         """)
     try:
         with pytest.raises(SystemExit) as exc:
-            main(["--users", "Ada", "--numerals", "1", "--seeds", "0", "--samples", "32", "--efficiency_users", "0",
+            main(["--users", "Ada", "--numerals", "1", "--seeds", "0", "--samples", "32", "--efficiency-users", "0",
                   "--out", str(out)])
         err = capsys.readouterr().err
         assert exc.value.code == 2 and err.count("\n") == 1
@@ -97,6 +97,7 @@ def test_locks_conflict_between_open_files_and_free_on_release(tmp_path):
     Lock(tmp_path / "x" / ".lock", "the second").acquire().release()
 
 
+@pytest.mark.slow
 def test_workers_die_with_their_parent(tmp_path):
     """A study's worker processes (busy in a job) are killed by the kernel when the study is."""
     parent, line = _python("""
@@ -218,6 +219,7 @@ LISTENING = """
     """
 
 
+@pytest.mark.slow
 def test_a_local_ray_cluster_listens_on_127_0_0_1_alone_with_token_auth(tmp_path):
     pytest.importorskip("ray")
     proc, line = _python(LISTENING, HOME=str(tmp_path), RAY_AUTH_MODE="disabled")

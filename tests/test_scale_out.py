@@ -15,7 +15,7 @@ from studies.ten_users.config import StudyConfig
 from studies.ten_users.plan import GroupJob
 
 # a local Ray cluster: never two at once on one machine (test workers share this file's group, conftest)
-pytestmark = pytest.mark.xdist_group("ray")
+pytestmark = [pytest.mark.xdist_group("ray"), pytest.mark.slow]
 
 REDUCED = dict(users="Ada,Ben", numerals="1", seeds="0,1", samples=32, groups=2, efficiency_users=0,
                permutations=100, progress=False)
@@ -120,8 +120,8 @@ def test_clear_error_without_ray(monkeypatch, tmp_path, capsys):
                                                        log=str(tmp_path / "log.sqlite"))], "local")
     with pytest.raises(SystemExit):
         main(["--users", "Ada", "--numerals", "1", "--seeds", "0", "--samples", "32", "--groups", "1",
-              "--efficiency_users", "0", "--progress", "false", "--ray", "local", "--out", str(tmp_path / "s"),
-              "--hitl-T", "4", "--hitl-H", "2", "--hitl-N", "16", "--hitl-d_batch", "8", "--hitl-K", "2"])
+              "--efficiency-users", "0", "--progress", "false", "--ray", "local", "--out", str(tmp_path / "s"),
+              "--hitl-T", "4", "--hitl-H", "2", "--hitl-N", "16", "--hitl-d-batch", "8", "--hitl-K", "2"])
     assert "pip install -e '.[ray]'" in capsys.readouterr().err
     assert not (tmp_path / "s" / "work").exists()  # nothing was trained
 
@@ -155,7 +155,7 @@ def test_merge_copies_rows_once_and_refuses_conflicts(tmp_path):
 
 
 def test_arm_workers_feed_the_study_through_torchrl_ray_collector(cluster, tmp_path):
-    """--writer arm --ray local --arm_workers 2: the learner stays here, two Ray arm workers write."""
+    """--writer arm --ray local --arm-workers 2: the learner stays here, two Ray arm workers write."""
     cfg = HitlConfig(T=6, H=2, S=2, K=2, N=8, d_batch=4, h_steps=1)
     f = run_study(StudyConfig(out=str(tmp_path / "arm"), users="Ada", numerals="1", seeds="0,1", samples=16,
                               groups=1, writer="arm", ray="local", arm_workers=2, efficiency_users=0,

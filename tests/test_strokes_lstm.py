@@ -113,10 +113,11 @@ def test_the_papers_loops_are_two_for_simple_and_five_for_complex_strokes_and_ou
                                                        "vertical_turn_right_hook", "horizontal_hook"}
 
 
+@pytest.mark.slow
 def test_the_study_runs_as_a_module():
     out = subprocess.run([sys.executable, "-m", "studies.strokes.lstm", "--help"], capture_output=True, text=True,
                          check=True).stdout
-    assert "python -m studies.strokes.lstm" in out and "--loop_view" in out
+    assert "python -m studies.strokes.lstm" in out and "--loop-view" in out
 
 
 def test_the_default_types_are_paper_002s():
@@ -142,6 +143,7 @@ def test_bad_stroke_type_names_list_the_valid_ones():
         study.main(["--types", "vertical hook"])
 
 
+@pytest.mark.slow
 def test_same_seed_same_numbers(bench):
     cfg = study.StrokesLstmConfig(types="horizontal", epochs=5, checkpoints=2, n_eval=40, progress=False,
                                   minibatch_kernels=4, diversity=0.5, direction=0.5, ema=0.9, step_noise=4,
@@ -156,6 +158,7 @@ def test_same_seed_same_numbers(bench):
     np.testing.assert_array_equal(a["kept"].points, b["kept"].points)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name, k", [("horizontal", 2), ("vertical_turn_right_hook", 5)])
 def test_training_writes_strokes_of_the_target_type_and_fid_falls(bench, name, k):
     """Reduced Algorithm 1 of paper 002 (200 epochs at a higher learning rate than the default; the
@@ -206,7 +209,7 @@ def test_kl_to_start_holds_the_lstm_near_its_start_while_the_reward_is_noise(ben
     for weight in (0.0, 1.0):
         learner, _ = _learner(bench, k=3, kl_to_start=weight, lr_g=1e-3)
         noise = torch.Generator().manual_seed(9)
-        learner.reward = lambda imgs: torch.rand(len(imgs), generator=noise)
+        learner.reward = lambda imgs, noise=noise: torch.rand(len(imgs), generator=noise)
         learner.imitate(np.zeros((4, 3, 3), np.float32) + 5.0, steps=0)
         start = learner.start_policy()
         for _ in range(60):
@@ -231,11 +234,12 @@ def test_the_3dof_arm_writes_in_the_loop(bench):
         robot.close()
 
 
+@pytest.mark.slow
 def test_study_runs_end_to_end_and_writes_its_report(bench, tmp_path, monkeypatch):
     monkeypatch.setattr(strokes_cli, "prepare", lambda *a, **k: bench)  # start_study reuses the bench
     cfg = study.StrokesLstmConfig(types="short_left_falling,long_left_falling", epochs=6, checkpoints=2, n_eval=30,
                                   out=str(tmp_path), progress=False, loops=study.PAPER_LOOPS, imitation=20)
-    f = study.run_study(cfg)
+    _ = study.run_study(cfg)
     for name in ("report.md", "summary.csv", "checkpoints.csv", "history.csv", "loops.png", "stages.png",
                  "discriminator.png", "final_samples.png", "fid.png", "findings.json"):
         assert (tmp_path / name).stat().st_size > 0, name

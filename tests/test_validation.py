@@ -15,8 +15,8 @@ from studies.ten_users.cli import main as study, study_identity, log_settings
 from studies.ten_users.config import StudyConfig, hitl_config
 
 TINY = ["--users", "Ada", "--numerals", "1", "--seeds", "0", "--samples", "32", "--groups", "1",
-        "--efficiency_users", "0", "--permutations", "10", "--progress", "false",
-        "--hitl-T", "6", "--hitl-H", "2", "--hitl-S", "2", "--hitl-K", "2", "--hitl-N", "16", "--hitl-d_batch", "8"]
+        "--efficiency-users", "0", "--permutations", "10", "--progress", "false",
+        "--hitl-T", "6", "--hitl-H", "2", "--hitl-S", "2", "--hitl-K", "2", "--hitl-N", "16", "--hitl-d-batch", "8"]
 
 
 def refused(command, argv, capsys, prog) -> str:
@@ -66,14 +66,14 @@ def test_config_fields_are_of_their_type_finite_and_in_range(tmp_path, capsys, t
 
 @pytest.mark.parametrize("argv, says", [
     (["--permutations", "-5"], "permutations must be >= 1"),
-    (["--hitl-lr_G", "nan"], "--hitl-lr_G: field 'lr_G' of HitlConfig expects float, a finite number; got 'nan'"),
-    (["--hitl-d_steps", "true"], "--hitl-d_steps: field 'd_steps' of HitlConfig expects int"),
+    (["--hitl-lr-G", "nan"], "--hitl-lr-G: field 'lr_G' of HitlConfig expects float, a finite number; got 'nan'"),
+    (["--hitl-d-steps", "true"], "--hitl-d-steps: field 'd_steps' of HitlConfig expects int"),
     (["--users", "A/B"], "user name 'A/B' is not allowed: a name is 1-32 ASCII letters"),
     (["--users", "Ada, Ada"], "users: a name appears twice"),
     (["--users", "Nobody"], "unknown user(s) Nobody; the panel has: Ada, Ben"),
     (["--human", "Nobody"], "--human Nobody: not a user of this study; its users: Ada"),
     (["--samples", "600"], "--samples 600: the data has 500 images of numeral 1, and FID compares equal counts"),
-    (["--samples", "24", "--efficiency_users", "1"], "the query-efficiency experiment shows N=16 images"),
+    (["--samples", "24", "--efficiency-users", "1"], "the query-efficiency experiment shows N=16 images"),
     (["--studdy", "x"], "unrecognized arguments: --studdy x (see --help)"),
     (["--numerals", "1,12"], "numerals must be distinct integers 0-9"),
 ])
@@ -198,7 +198,7 @@ def test_ask_checks_its_options_in_one_line(tmp_path, capsys):
     ask_refuses(["--user", "A/B", *ASK, *log], capsys, "--user: user name 'A/B' is not allowed")
     ask_refuses(["--user", "nopref", *ASK, *log], capsys, "'nopref' names the runs without a preference network")
     ask_refuses(["--user", "Ada", *ASK, *log, "--numeral", "12"], capsys, "--numeral must be 0-9; got 12")
-    ask_refuses(["--user", "Ada", *ASK, *log, "--lr_G", "nan"], capsys, "--lr_G: field 'lr_G' of HitlConfig expects")
+    ask_refuses(["--user", "Ada", *ASK, *log, "--lr-G", "nan"], capsys, "--lr-G: field 'lr_G' of HitlConfig expects")
     ask_refuses(["--user", "Ada", *ASK, *log, "--scale", "0"], capsys, "--color/--scale: scale must be")
     bad = tmp_path / "ask.toml"
     bad.write_text("[hitll]\nT = 4\n")

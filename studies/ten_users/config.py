@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import ClassVar
 
 from hitl.config import HitlConfig
 from hitl.curves import check_logger
@@ -25,20 +26,26 @@ def _int_list(value, what: str) -> list[int]:
 
 @dataclass
 class StudyConfig:
+    OPTION_GROUPS: ClassVar[dict[str, tuple[str, ...]]] = {
+        "display and progress (none of them changes a number)": (
+            "progress", "quiet", "progress_every", "logger", "log_every"),
+        "scale-out (none of them changes a number)": ("workers", "ray", "arm_workers"),
+    }
+
     panel: str = ""  # panel file (TOML/JSON); "" = the default ten users
     users: str = ""  # comma-separated names from the panel; "" = all of them
-    numerals: str = "0,1,2,3,4,5,6,7,8,9"
+    numerals: str = "0,1,2,3,4,5,6,7,8,9"  # comma-separated numerals the users teach
     seeds: str = "0,1"  # training seeds per run: two give the intra-user noise
     writer: str = "fast"  # "fast" or "arm": the one owner of the learner's writer (HitlConfig.writer)
     scale: float = 1.0  # fraction of the paper's T and H (1.0: T=800, H=500)
     samples: int = 500  # final samples per run for FID (= MNIST images per numeral)
     groups: int = 2  # runs are trained in this many stacks (it fixes the numbers: keep it to compare)
     workers: int = 2  # processes training the groups (does not change the numbers)
-    out: str = "runs/ten_users"
+    out: str = "runs/ten_users"  # the study's folder: report, tables, figures, log, work/ (resumes there)
     efficiency_users: int = 3  # users in the query-efficiency experiment (0: skip it)
-    efficiency_numerals: int = 2
+    efficiency_numerals: int = 2  # numerals per user in the query-efficiency experiment
     efficiency_rounds: int = 30  # rounds of K pairs: 30 x 10 = 300 answers
-    permutations: int = 10000
+    permutations: int = 10000  # label permutations of the divergence ratio's permutation test
     human: str = ""  # comma-separated users answered by a person at the terminal (in-process)
     ray: str = ""  # "local" or a Ray address: fan the training groups out as Ray tasks
     arm_workers: int = 0  # with --writer arm: arm worker processes feeding each group's learner,
