@@ -6,13 +6,15 @@ The groups train in other processes (or Ray tasks); each keeps a progress record
 (``hitl.progress``) that :class:`StudyMonitor` reads from the study's process once a second, so
 nothing crosses between processes but a small file, and showing progress changes no number.
 On a terminal the lines are tqdm bars redrawn in place; without one (a log file, CI) they are
-timestamped lines, one per group every ``every`` iterations (``--progress_every``), and one
+timestamped lines, one per group every ``every`` iterations (``--progress-every``), and one
 when a group starts or finishes.
 
 The time left (:func:`training_eta`): each group's remaining iterations at its own measured
-costs, early (i <= H) and late (i > H) apart (``hitl.progress.Costs``); a group not yet started
-at the mean cost per run and iteration of those measured, times its runs; the groups then
-placed on the workers in order, each on the first to come free, as the process pool does.
+costs, early (i <= H) and late (i > H) apart (``hitl.progress.Costs``; the late cost, until
+measured, from the ratio recorded by a group of the same settings on this CPU, else a guess,
+which the line says); a group not yet started at the mean cost per run and iteration of those
+measured, times its runs; the groups then placed on the workers in order, each on the first to
+come free, as the process pool does.
 """
 from __future__ import annotations
 
@@ -23,7 +25,7 @@ import time
 from pathlib import Path
 from typing import TextIO
 
-from hitl.progress import RECORD, Costs, Record, read_record, seconds_left
+from hitl.progress import GUESS, MEASURED, RECORD, Costs, Record, read_record, seconds_left
 from sim.progress import duration, stamp_line
 from studies.ten_users.plan import RESULT, GroupJob
 
@@ -113,12 +115,24 @@ class StudyMonitor:
             done += job.hitl.T if k in self.finished or k in self.already else (rec.iteration if rec else 0)
         return done
 
+    def guessing(self) -> bool:
+        """Whether the time left still rests on the guessed late cost: a group with late
+        iterations ahead whose late cost is neither measured nor recorded for its settings."""
+        for k in range(len(self.jobs)):
+            rec = self.records.get(k)
+            if k in self.finished or k in self.already or (rec is not None and rec.iteration >= rec.T):
+                continue
+            if rec is None or rec.costs.late_source(rec.S) == GUESS:
+                return True
+        return False
+
     def eta_text(self) -> str:
         eta = training_eta(self.jobs, self.records, self.finished | self.already, self.workers)
         if eta is None:
             return "time left: measuring"
         end = time.strftime("%H:%M", time.localtime(time.time() + eta))
-        return f"time left {duration(eta)} (about {end})"
+        guess = ", a guess until the first preference rounds are measured" if self.guessing() else ""
+        return f"time left {duration(eta)} (about {end}{guess})"
 
     def start(self) -> "StudyMonitor":
         if self.mode == "quiet":
@@ -169,8 +183,9 @@ class StudyMonitor:
         early, late = rec.costs.per_iteration(rec.S)
         if early is None:
             return "cost per iteration: measuring"
-        return (f"{early:.2f} s per iteration up to H={rec.H}, {late:.2f} s after"
-                + (" (estimated)" if rec.costs.late_done < rec.S else ""))
+        source = rec.costs.late_source(rec.S)
+        return f"{early:.2f} s per iteration up to H={rec.H}, {late:.2f} s after" + (
+            "" if source == MEASURED else f" ({source})")
 
     def _group_text(self, rec: Record) -> str:
         if rec.iteration == rec.start:

@@ -17,7 +17,7 @@ import numpy as np
 
 from hitl.curves import TrainingCurves
 from hitl.preference import PreferenceModelFactory
-from hitl.progress import RECORD, ProgressRecord
+from hitl.progress import RECORD, CostBook, ProgressRecord, cost_key
 from hitl.runs import RunSpec
 from sim.config import ConfigError
 from sim.files import private_dir, write_atomic
@@ -66,7 +66,7 @@ def held_out_accuracy(algo, specs: list[RunSpec], panel: dict, held) -> tuple[di
     generator (consecutive samples paired), per preference run whose user is an oracle: on every
     pair whose utilities differ, and (``decided_agreement``) on the pairs the oracle decides."""
     tests = []  # per preference run: its decisive pairs, scored by the stacked H in one call
-    for p, r in enumerate(algo.pref_idx):
+    for r in algo.pref_idx:
         spec = specs[r]
         user = panel.get(spec.user)
         if user is None:
@@ -161,8 +161,10 @@ def train_group(job: GroupJob) -> str:
         watchers = []  # what watches the training: they read it and change no number
         record = None
         if job.progress:
+            settings = {**cfg.identity(), "reward": job.reward, "h_model": job.h_model, "arm_workers": job.arm_workers}
             record = ProgressRecord(gdir / RECORD, job.name, specs, cfg.T, cfg.H, cfg.S, algo.iteration,
-                                    line_every=job.progress_every)
+                                    line_every=job.progress_every, book=CostBook(),
+                                    key=cost_key(len(specs), settings))
             watchers.append(record)
         training_curves = TrainingCurves(job.logger, gdir / "curves", job.log_every)
         watchers.append(training_curves)
