@@ -18,15 +18,13 @@ default to a better variant and keep the faithful one selectable (``HitlConfig.p
   standardised like the others), i.e. eq. 11 maximises ``E[r] + beta H(p_G)``.  With
   ``diversity_fade`` (default) a preference run's beta fades to 0 as alpha rises, so that at T
   its reward is H's alone, as in eq. 12: the entropy keeps the D-only phase from collapsing and
-  then gives way to the user's taste (on numerals 3 and 8 the users' own-model win rates rose
-  from 0.80 to 0.85 on average, measured).
+  then gives way to the user's taste (measured: results/ablations/).
 * ``h_steps=20, h_replay=True``: Algorithm 1 takes one Adam step on the K new pairs each time
   (29 steps in a whole run); we take 20 steps on minibatches of 32 of every answer so far.
 * ``alpha_max=0.7``: eq. 13 takes alpha to 1, where G's reward is H's alone and nothing in it
   knows what handwriting looks like, so G drifts to whatever H mis-scores; we keep alpha <= 0.7
   (D keeps 0.3 of the reward, a floor on D's weight as RLHF keeps a KL term to its reference).
-  Measured at full scale: the divergence ratio 1.71 -> 1.84, the weakest own-model win rate
-  0.67 -> 0.72, the users' FID against MNIST 305 -> 226.
+  Measured at full scale: results/ablations/.
 * ``selection="active", ensemble=3``: Algorithm 1 line 5 picks the K pairs at random; we pick
   the pairs the three bootstrapped preference networks disagree on most, and reward G with
   their mean (an ensemble is harder for G to exploit than one network).
@@ -58,15 +56,15 @@ class HitlConfig:
     N_p: int = 6  # trajectory points (eq. 4)
     Sigma: float = 1.0  # policy covariance Sigma = Sigma * I (paper: identity)
     z_dim: int = 10  # G's input noise
-    lr_G: float = 1e-3
-    lr_D: float = 2e-4
-    lr_H: float = 1e-3
+    lr_G: float = 1e-3  # G's Adam learning rate
+    lr_D: float = 2e-4  # D's Adam learning rate
+    lr_H: float = 1e-3  # H's Adam learning rate
     d_steps: int = 2  # D trained more often than G (section III-C, method 3)
     d_batch: int = 0  # real and written images per D step; 0: N / d_steps (the N written split over the steps)
     real_label_lo: float = 0.7  # label smoothing (section III-C, method 2)
-    real_label_hi: float = 1.2
-    fake_label_lo: float = 0.0
-    fake_label_hi: float = 0.3
+    real_label_hi: float = 1.2  # upper end of the real images' smoothed labels
+    fake_label_lo: float = 0.0  # lower end of the written images' smoothed labels
+    fake_label_hi: float = 0.3  # upper end of the written images' smoothed labels
     alpha: str = "delayed"  # "paper" (eq. 13: i/T) or "delayed" (0 until H, then to 1 at T)
     reward_scale: str = "standardized"  # "paper" (raw H and D) or "standardized"
     baseline: str = "mean"  # "none" (eq. 11) or "mean"
@@ -81,13 +79,16 @@ class HitlConfig:
     selection: str = "active"  # "random" (Algorithm 1, line 5) or "active" (ensemble disagreement)
     ensemble: int = 3  # preference networks per run (>= 2 for active selection); r^HP is their mean
     pair_pool: int = 1  # pairs chosen among the writing of the last pair_pool iterations (ours; 1: this batch, line 5)
-    query_sigma: float = 0.0  # pairs among N numerals written xi ~ N(G(z), query_sigma^2 I) (ours; 0: this batch, line 5)
+    query_sigma: float = 0.0  # pairs among N numerals written xi ~ N(G(z), query_sigma^2 I) (ours; 0: this batch, line
+    #                           5)
     pessimism: float = 0.0  # r^HP = ensemble mean - pessimism * ensemble std (ours, 0: the mean)
     alpha_max: float = 0.7  # eq. 12's alpha never above this: D keeps 1 - alpha_max of the reward (ours; paper: 1)
-    h_std_floor: float = 0.0  # standardized r^HP divided by max(its batch std, this), in H's logit units (ours, 0: z-score)
+    h_std_floor: float = 0.0  # standardized r^HP divided by max(its batch std, this), in H's logit units (ours, 0:
+    #                           z-score)
     writer: str = "fast"  # "fast" or "arm"
-    checkpoint_every: int = 50
-    seed: int = 0
+    checkpoint_every: int = 50  # iterations between a run's checkpoints (a resumed run starts from the last)
+    seed: int = 0  # seed of each iteration's noise and minibatches (a run's networks and pairs follow its training
+    #                seed)
 
     def __post_init__(self):
         self.validate()

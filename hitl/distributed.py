@@ -31,7 +31,7 @@ authentication, the token a fresh secret in this process's environment (never on
 cluster address is checked before any work (:func:`check_address`): it must resolve to a
 loopback or private-network address (never a public one), something must listen there within
 seconds, and it must speak gRPC, as Ray does; the network between the machines must be one
-you trust (README, "Scaling out").
+you trust (docs/scaling.md).
 """
 from __future__ import annotations
 
@@ -117,7 +117,7 @@ def check_address(address: str, seconds: float = CONNECT_SECONDS) -> None:
     public = [i[4][0] for i in infos if ipaddress.ip_address(i[4][0].split("%")[0]).is_global]
     if public:
         raise ConfigError(f"--ray {address}: {host} is the public address {public[0]}; a Ray cluster runs any code "
-                          "sent to it and must sit on a trusted private network (README, 'Scaling out')")
+                          "sent to it and must sit on a trusted private network (docs/scaling.md)")
     try:
         with socket.create_connection((host, port), timeout=seconds) as conn:
             conn.settimeout(seconds)

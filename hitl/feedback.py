@@ -124,7 +124,8 @@ class FeedbackSource(Protocol):
 class InteractiveSource(FeedbackSource, Protocol):
     """A source that answers a round as a stream of :class:`Given` / :class:`Retracted` events."""
 
-    def answer_round(self, queries: Sequence[Query], given: Sequence["Answer | None"]) -> Iterator[Given | Retracted]: ...
+    def answer_round(self, queries: Sequence[Query],
+                     given: Sequence["Answer | None"]) -> Iterator[Given | Retracted]: ...
 
 
 def answers_of_round(events: Iterator[Given | Retracted], given: Sequence["Answer | None"]) -> list["Answer | None"]:

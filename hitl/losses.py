@@ -93,7 +93,8 @@ def knn_entropy_reward(images: torch.Tensor, k: int = 3, pool: int = 2, eps: flo
     if not 1 <= k < n:
         raise ValueError(f"k must satisfy 1 <= k < N (the batch has N={n} images per run); got k={k}")
     x = F.avg_pool2d(images.reshape(r * n, *images.shape[2:]), pool).reshape(r, n, -1)
-    dist = torch.cdist(x, x, compute_mode="donot_use_mm_for_euclid_dist")  # [R, N, N]; the diagonal (0) is each image's own distance
+    # [R, N, N]; the diagonal (0) is each image's own distance
+    dist = torch.cdist(x, x, compute_mode="donot_use_mm_for_euclid_dist")
     kth = dist.topk(k + 1, dim=-1, largest=False).values[..., k]
     return torch.log(eps + kth)
 

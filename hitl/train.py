@@ -149,7 +149,7 @@ class Algorithm2:
 
     # -- one iteration ----------------------------------------------------------------------
     def step(self, i: int) -> dict:
-        cfg, R, N, clock = self.cfg, self.R, self.cfg.N, self.clock
+        cfg, N, clock = self.cfg, self.cfg.N, self.clock
         with clock("collect"):
             batch = self._collect(i)
         images = batch[IMAGE]

@@ -523,7 +523,8 @@ class OracleUser:
         return d
 
     def summary(self) -> str:
-        axes = ", ".join(f"{a.measure} -> {a.target:+g}{' ' + style.MEASUREMENTS[a.measure].unit if a.units == 'raw' else 'z'}"
+        axes = ", ".join(f"{a.measure} -> {a.target:+g}"
+                         f"{' ' + style.MEASUREMENTS[a.measure].unit if a.units == 'raw' else 'z'}"
                          f" (w {a.weight:g})" for a in self.axes)
         return f"{self.name}: {self.description} [{axes}]"
 

@@ -312,7 +312,7 @@ class ArmWriter(Writer):
         on the board through its compliant contact, ink from the contact points."""
         if self.mode != "dynamic":
             raise ValueError("ArmWriter.run needs mode='dynamic'")
-        d, r, c = self.dynamics, self.robot, self.client
+        d, r = self.dynamics, self.robot
         b, m = xi.shape[0], self.path_len
         # the tip's sphere centre sits its radius above the bristles' end (the brush's target)
         lift_r = np.array([0.0, 0.0, self.tip_radius])

@@ -123,7 +123,8 @@ def load_digits(images_path: str | os.PathLike | None = None,
     return load_idx(images_path, labels_path)
 
 
-def stratified_indices(labels, test_fraction: float = 0.2, seed: int = 0, classes=None) -> tuple[np.ndarray, np.ndarray]:
+def stratified_indices(labels, test_fraction: float = 0.2, seed: int = 0,
+                       classes=None) -> tuple[np.ndarray, np.ndarray]:
     """Reproducible stratified split of indices, keeping the class proportions: (train, test)."""
     if not 0.0 < test_fraction < 1.0:
         raise ValueError(f"test_fraction must lie in (0, 1); got {test_fraction}")

@@ -30,8 +30,8 @@ def markdown_table(headers: Sequence[str], rows: Sequence[Sequence], bold_min: b
     for row in rows:
         cells = [fmt(v, digits) for v in row]
         if bold_min:
-            nums = [(float(v), j) for j, v in enumerate(row) if j >= skip_cols and isinstance(v, (float, int, np.floating))
-                    and np.isfinite(v)]
+            nums = [(float(v), j) for j, v in enumerate(row)
+                    if j >= skip_cols and isinstance(v, (float, int, np.floating)) and np.isfinite(v)]
             if nums:
                 j = min(nums)[1]
                 cells[j] = f"**{cells[j]}**"

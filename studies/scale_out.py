@@ -1,7 +1,7 @@
 """Scale out: the training groups of a study as Ray tasks (``python -m studies.ten_users --ray ADDRESS``).
 
-Each job (one group of runs, a ``studies.ten_users.plan.GroupJob``; see ``studies.ten_users.train``) becomes one Ray task of one
-CPU; Ray places the tasks on the machines of the cluster.  Nothing assumes a shared filesystem:
+Each job (one group of runs, a ``studies.ten_users.plan.GroupJob``; see ``studies.ten_users.train``) becomes
+one Ray task of one CPU; Ray places the tasks on the machines of the cluster.  Nothing assumes a shared filesystem:
 
 * the driver sends each task what it needs from its own disk — the group's checkpoint (a group
   interrupted in an earlier local session resumes from it), the comparison-log rows of the

@@ -197,7 +197,8 @@ def test_config_names_bad_fields_and_values():
     with pytest.raises(ConfigError, match="diversity_k"):
         HitlConfig(N=16, K=4, diversity_k=16)
     paper = HitlConfig.paper()
-    assert paper.alpha == "paper" and paper.h_steps == 1 and paper.diversity == 0.0 and not paper.diversity_fade and paper.alpha_max == 1.0
+    assert (paper.alpha == "paper" and paper.h_steps == 1 and paper.diversity == 0.0 and not paper.diversity_fade
+            and paper.alpha_max == 1.0)
 
 
 def test_pessimistic_reward_is_the_ensembles_lower_bound():
@@ -262,8 +263,7 @@ def test_shift_augmentation_moves_each_image_within_its_bound():
 
 
 def test_fit_shifts_each_training_image_once():
-    # the images eq. 2 sees in fit are moved by at most h_shift pixels (the augmentation was
-    # applied twice before 2026-12-19: up to 2 h_shift)
+    # the images eq. 2 sees in fit are moved by at most h_shift pixels (not twice: up to 2 h_shift)
     from hitl.preference import PreferenceLearner
 
     h = PreferenceLearner([0, 1], ensemble=3, shift=1)

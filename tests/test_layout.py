@@ -244,9 +244,14 @@ def test_arrows_against_design_md_are_reported_with_their_lines(tmp_path):
 
 
 def test_ci_runs_the_readme_test_command_verbatim():
-    """.ci/run's command is the README's (the Chromium step included), so a person's run and CI's agree."""
+    """.ci/run installs the browser, then runs the README's test command verbatim (a person's run
+    and CI's agree), then the linter; the README's command needs no root."""
     readme = (ROOT / "README.md").read_text()
-    command = [ln.strip() for ln in (ROOT / ".ci" / "run").read_text().splitlines()
-               if ln.strip() and not ln.startswith("#") and not ln.startswith(("set ", "cd "))]
-    assert len(command) == 1 and f"    {command[0]}\n" in readme
-    assert "apt-get install -y -q chromium" in command[0] and command[0].endswith("python -m pytest")
+    commands = [ln.strip() for ln in (ROOT / ".ci" / "run").read_text().splitlines()
+                if ln.strip() and not ln.startswith("#") and not ln.startswith(("set ", "cd "))]
+    assert len(commands) == 3, commands
+    browser, tests, lint = commands
+    assert "apt-get install -y -q chromium" in browser
+    assert f"    {tests}\n" in readme and tests.endswith("python -m pytest")
+    assert "apt-get" not in tests and "sudo" not in tests
+    assert lint == "ruff check ."

@@ -5,7 +5,6 @@ import re
 
 import matplotlib
 import numpy as np
-import pytest
 
 matplotlib.use("Agg")
 

@@ -16,7 +16,7 @@ discriminator D that tells written strokes from real ones, and the two steps of 
   logits (the stable form), on as many freshly written strokes as real images.
 
 Ours, not in the papers, each off by default in :class:`AdversarialHyper` (the studies decide
-their own defaults from measurements, see the README):
+their own defaults from measurements, see docs/strokes.md):
 
 * ``minibatch_kernels``: minibatch discrimination in D (Salimans et al. 2016, section 3.2,
   :class:`MinibatchDiscrimination`): D sees how close each stroke is to the others of its batch,
@@ -110,7 +110,8 @@ class AdversarialHyper:
     ema: float = 0.0  # decay of the moving average of G's weights; 0 = no average
     imitation_weight: float = 0.0  # weight of the demonstrations' likelihood in each g-step; 0 = REINFORCE only
     imitation_samples: int = 1  # noise draws per demonstration, the best one's likelihood counts; 1 = plain MLE
-    imitation_pool: int = 0  # noise draws shared by a batch's demonstrations, each takes its best; 0 = imitation_samples each
+    imitation_pool: int = 0  # noise draws shared by a batch's demonstrations, each takes its best;
+    #                          0 = imitation_samples each
     imitation_reverse: float = 0.0  # with a pool: weight of each draw's likelihood of its best demonstration; 0 = none
     kl_to_start: float = 0.0  # weight of KL(G || the G Algorithm 1 started from) in each g-step's loss; 0 = none
 

@@ -57,7 +57,8 @@ class GanHyper(AdversarialHyper):
     lr_d: float = 2e-4
     entropy_bonus: float = 0.0  # weight of the policy's softmax entropy given z in the loss; 0 = the paper
     d_arch: str = "mlp"  # D: "mlp" (784-128-1, section II-B) or "cnn" (paper 002's Figure 4 network)
-    subpixel: int = 1  # cells per pixel side each point also picks one of (a softmax over S^2; ours); 1 = eq. 2's pixel centres
+    subpixel: int = 1  # cells per pixel side each point also picks one of (a softmax over S^2; ours);
+    #                    1 = eq. 2's pixel centres
 
     def __post_init__(self):
         super().__post_init__()

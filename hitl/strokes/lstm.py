@@ -191,7 +191,7 @@ class StrokeLSTMGAN(AdversarialLearner):
             p = torch.zeros(n, 1, 28, 28)  # p_0: a blank image
             points, inputs, frames, logp, eps_all, means = [], [], [], [], [], []
             res = None
-            for i in range(self.k):
+            for _i in range(self.k):
                 inputs.append(p.numpy())
                 eps = torch.randn(n, self.hp.step_noise, generator=gen) if self.hp.step_noise else None
                 eps_all.append(np.zeros((n, 0), np.float32) if eps is None else eps.numpy())

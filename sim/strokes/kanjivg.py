@@ -147,10 +147,10 @@ def select(kind: StrokeType) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     data = kanjivg_centrelines()
     src, lines, lens = [], [], []
     for t in kind.kvg_types:
-        s, l, n = data[t]
+        s, centrelines, n = data[t]
         keep = (n >= kind.length[0]) & (n < kind.length[1])
         src.append(s[keep])
-        lines.append(l[keep])
+        lines.append(centrelines[keep])
         lens.append(n[keep])
     src = np.concatenate(src)
     order = np.argsort(src, kind="stable")  # a canonical order, independent of file listing

@@ -113,7 +113,7 @@ def product_rate(p: Product, seconds: float = 0.2) -> float:
     best = float("inf")
     for m, k, n in ((p.m, p.k, p.n), (p.n, p.k, p.m)):
         a, b = torch.randn(p.runs, m, k, generator=g), torch.randn(p.runs, k, n, generator=g)
-        best = min(best, _cpu_best(lambda: torch.bmm(a, b), seconds))
+        best = min(best, _cpu_best(lambda a=a, b=b: torch.bmm(a, b), seconds))
     return p.flops / best
 
 

@@ -77,7 +77,7 @@ def compare(runs: int = 110, batch: int = 64, seconds: float = 1.0) -> list[dict
         ref = net(x)
     rows = []
     for name, f in candidates(runs).items():
-        def step():
+        def step(f=f):
             for p in net.parameters():
                 p.grad = None
             f(net, x).sum().backward()

@@ -138,10 +138,8 @@ class StrokeBench:
     def real_floor(self, name: str, n: int) -> float:
         """What 'as real as real' scores: the mean FID of ``FLOOR_DRAWS`` sets of ``n`` training
         real strokes (:meth:`training_subsets`) against the held-out reference written strokes
-        are scored on.  One set's FID is a noisy estimate of it (for the right-falling stroke, 1.9
-        to 16.9 over the 30 sets of 200; the first 200 training strokes, the floor until
-        2026-12-20, third session, scored 1.25 for the horizontal stroke against a mean of 0.56,
-        1.05 for the short left-falling stroke against 1.59)."""
+        are scored on.  One set's FID is a noisy estimate of it: it spreads several-fold over the
+        sets for some types, so the floor is their mean."""
         fr, _ = self._reference(name, n, 0)
         feats = self._features("train", name)
         return float(np.mean([fid(feats[s], fr) for s in self.training_subsets(name, n)]))

@@ -1,12 +1,12 @@
 """How both strokes studies run: the set-up, the run over the stroke types, and the command line."""
 from __future__ import annotations
 
-import argparse
 import resource
 import time
 from pathlib import Path
 
 from sim.config import ConfigError, add_dataclass_args
+from sim.errors import Parser
 from studies.strokes.bench import StrokeBench, prepare
 from studies.strokes.config import load_config
 from studies.strokes.report import dump_json
@@ -139,7 +139,8 @@ def type_line(s: dict, middle: str = "", tail: str = "") -> str:
     return (f"  {s['stroke_type']:26s}{middle} FID {s['fid_start']:7.1f} -> {s['fid']:6.1f} at "
             f"{s['chosen_epoch']:5d} {s['chosen_generator']:3s} t{s['chosen_temperature']:<4g} "
             f"(real {s['fid_real_vs_real']:5.1f}, "
-            f"x{s['fid_over_floor']:5.1f}{mean_of_draws(s)})  variety {s['variety']:.2f}  accuracy {s['accuracy']:.2f}{tail}")
+            f"x{s['fid_over_floor']:5.1f}{mean_of_draws(s)})  variety {s['variety']:.2f}  "
+            f"accuracy {s['accuracy']:.2f}{tail}")
 
 
 def mean_of_draws(s: dict) -> str:
@@ -151,8 +152,11 @@ def mean_of_draws(s: dict) -> str:
 def cli(argv, prog: str, doc: str, cls, section: str, run_study, summary_lines) -> dict:
     """The strokes studies' command line: ``--config`` (top-level keys or a ``[section]`` table)
     and every field of ``cls``; bad values end in the parser's error naming them.  Prints where
-    the report is and ``summary_lines(findings)``."""
-    ap = argparse.ArgumentParser(prog=prog, description=doc.split("\n\n")[0])
+    the report is and ``summary_lines(findings)``; leaves ``stamp.json`` beside the findings."""
+    from studies.provenance import Stopwatch, command_line, write_stamp
+
+    watch = Stopwatch()
+    ap = Parser(prog=prog, description=doc.split("\n\n")[0], usage="%(prog)s [options]")
     ap.add_argument("--config", help=f"TOML/JSON file (top-level keys or a [{section}] table)")
     add_dataclass_args(ap, cls)
     args = ap.parse_args(argv)
@@ -161,6 +165,7 @@ def cli(argv, prog: str, doc: str, cls, section: str, run_study, summary_lines) 
         f = run_study(cfg)
     except ConfigError as exc:
         ap.error(str(exc))
+    write_stamp(Path(cfg.out), watch, command_line(prog, argv))
     print(f"report: {Path(cfg.out) / 'report.md'}  ({f['wall_seconds']:.0f} s wall, {f['cpu_seconds']:.0f} s CPU)")
     for line in summary_lines(f):
         print(line)

@@ -30,28 +30,31 @@ class StrokeStudyConfig:
     Model selection on the validation split over G and its moving average is on by default
     (both studies measured better with it); the levers against mode collapse and the start
     reward are off here, and each study's config turns on those its measurements support (the
-    README's ablation tables); ``paper = True`` sets :attr:`PAPER`, the papers' algorithm,
+    ablation tables in results/ablations/); ``paper = True`` sets :attr:`PAPER`, the papers' algorithm,
     whatever the other settings say."""
 
     types: str = "paper"  # comma-separated stroke types, "paper" (the study's paper's set) or "all"
     N: int = 64  # strokes per g-step; fakes per d-step equal the real ones
     baseline: str = "normalised"  # "none" is the papers' policy gradient as printed
     g_steps: int = 1  # per epoch (Algorithm 1)
-    d_steps: int = 1
+    d_steps: int = 1  # d-steps per epoch (Algorithm 1)
     minibatch_kernels: int = 0  # minibatch discrimination in D (Salimans et al. 2016); 0 = the papers' D
-    minibatch_dims: int = 5
+    minibatch_dims: int = 5  # dimensions of each minibatch-discrimination kernel
     diversity: float = 0.0  # weight of the kNN entropy reward (the numeral learner's); 0 = D's reward only
-    diversity_k: int = 3
+    diversity_k: int = 3  # the entropy reward's k-th nearest neighbour within the batch
     direction: float = 0.0  # weight of the start reward (brush lands where people start); 0 = D's only
     ema: float = 0.99  # decay of the moving average of G's weights (EMA, evaluated beside G); 0 = none
     imitation: int = 0  # steps of behaviour cloning on the training strokes before Algorithm 1; 0 = the papers
-    imitation_types: str = ""  # "type:steps,...": where a type's cloning steps differ from imitation (measured); "" = none
+    imitation_types: str = ""  # "type:steps,...": where a type's cloning steps differ from imitation (measured); "" =
+    #                            none
     imitation_lr: float = 1e-3  # its Adam learning rate
     imitation_schedule: str = "constant"  # the learning rate over the cloning steps: "constant" or "cosine" (to 0)
     imitation_weight: float = 0.0  # the demonstrations' likelihood kept in every g-step's loss; 0 = REINFORCE only
     imitation_samples: int = 1  # noise draws per demonstration, the best counts (best of many); 1 = plain MLE
-    imitation_pool: int = 0  # noise draws shared by a batch's demonstrations, each its best (the GAN); 0 = imitation_samples
-    imitation_reverse: float = 0.0  # with a pool: each of a batch of its draws also fits its best demonstration; 0 = none
+    imitation_pool: int = 0  # noise draws shared by a batch's demonstrations, each its best (the GAN); 0 =
+    #                          imitation_samples
+    imitation_reverse: float = 0.0  # with a pool: each of a batch of its draws also fits its best demonstration; 0 =
+    #                                 none
     kl_to_start: float = 0.0  # KL(G || the cloned G) in every g-step's loss (KL control); 0 = none
     d_pretrain: int = 0  # d-steps on the (cloned) G's strokes before Algorithm 1 (SeqGAN's pre-training of D); 0 = none
     select: str = "validation"  # which generator is kept: "validation" (lowest validation FID) or "final"
@@ -62,17 +65,19 @@ class StrokeStudyConfig:
     temperatures: str = "1"  # sampling temperatures selection may pick, comma-separated; "1" = the policy as trained
     per_type: int = 800  # real strokes per type (paper 001: "more than 500"): 500 train, 100 validation, 200 held out
     n_eval: int = 200  # strokes written per checkpoint for FID/KID/accuracy (= held-out per type)
-    kept_draws: int = 10  # sets of n_eval strokes the kept generator writes after training: the mean of their FIDs (ours)
+    kept_draws: int = 10  # sets of n_eval strokes the kept generator writes after training: the mean of their FIDs
+    #                       (ours)
     evaluate_all: bool = False  # held-out scores for every candidate (the oracle over candidates, for analyses);
-    # false: for those at temperature 1 (the curves), at the start and the stages, and for the kept one (the same numbers)
+    #                     false: for those at temperature 1 (the curves), at the start and the stages,
+    #                     and for the kept one (the same numbers)
     checkpoints: int = 20  # evaluations after the start, evenly spaced (the candidates of model selection)
     writer: str = "fast"  # "fast" or "arm"
     data_seed: int = 0  # which KanjiVG strokes, their split and the judge: fixed across learner seeds
     judge_seed: int = 202  # the stroke-type classifier (FID features), never the discriminator
-    seed: int = 0
+    seed: int = 0  # the learner's seed: G, D, their noise and the written strokes
     threads: int = 1  # torch threads of each process
     workers: int = 2  # processes training the stroke types at once (does not change the numbers)
-    progress: bool = True
+    progress: bool = True  # progress on stderr (bars on a terminal, timestamped lines elsewhere)
 
     paper: bool = False  # the papers' algorithm: every lever of ours off (overrides the settings above)
 
@@ -99,7 +104,8 @@ class StrokeStudyConfig:
         if self.select_reference not in SELECTION_REFERENCES:
             raise ConfigError(f"select_reference must be one of {', '.join(SELECTION_REFERENCES)}; "
                               f"got {self.select_reference!r}")
-        if self.val_strokes < 0 or self.val_strokes == 1 or (self.val_strokes and self.select_reference == "validation"):
+        if (self.val_strokes < 0 or self.val_strokes == 1
+                or (self.val_strokes and self.select_reference == "validation")):
             raise ConfigError(f"val_strokes must be 0 (as many as the validation split) or >= 2, and 0 with "
                               f"select_reference validation (its FID compares equal counts); got {self.val_strokes} "
                               f"with {self.select_reference}")

@@ -7,50 +7,30 @@ Algorithm 1 of paper 001: per epoch one g-step (128-d noise, G's softmaxes over 
 20 widths for each of ``T_N`` points, sampling, the robot writes, W(.), D's output as the reward, the
 policy-gradient update of eqs. 7-10) and one d-step (as many fresh written strokes as real ones,
 eq. 6), in the loop both strokes studies share (``studies.strokes.training``).  The real
-strokes are KanjiVG's, drawn with the project's brush (``sim.strokes``).  Before Algorithm 1, G
-is cloned from the training strokes (``--imitation 1000 --imitation_pool 128``: each stroke's
-likelihood under the best of one pool of 128 noise draws the batch shares, ours, measured,
-README; 256 until 2026-12-24, fifth session; ``--imitation_pool 0 --imitation_samples 16`` is the
-best of 16 draws of its own, the default before the pool; ``--imitation 0 --kl_to_start 0`` is the paper's random start), and model
-selection also picks the softmaxes' sampling temperature (``--temperatures 1,0.25,0.1`` since
-2026-12-23, third session, ``1,0.5,0.25`` before; ``1`` samples as trained, as the paper does).  Together: the geometric-mean FID over the floor 3.8-4.2 on seeds 0, 3 and 4,
-against 4.8-5.5 with best of 16 and 9.3-11.4 with best of 4 at temperature 1 (README, the Xeon).
-G writes ``T_N = 6`` points (ours since 2026-12-23; paper 001's five, ``--T_N 5``, cut the
-corner of the vertical-turn-right-hook: real strokes copied through five pixel-centred points
-score 5.8x the floor, through six 3.1x, every other type 1.5-2.8x): on the AMD machine of
-2026-12-23 the geometric mean 3.22 / 4.15 / 3.39 on seeds 0 / 3 / 4 against five points'
-4.49 / 3.94 / 5.33, FID <= 3x for 3 / 3 / 4 of the six types against 1 / 2 / 1 (README).
-Algorithm 1 then runs under a penalty on G's divergence from the cloned G (``--kl_to_start 1``,
-KL control, ours since 2026-12-23, second session; ``0`` lets Algorithm 1 walk G off its cloned
-strokes while D is still at chance): the geometric mean 3.18 / 3.58 / 3.14, the worst type (the
-short left-falling stroke) 5.9 / 9.1 / 4.1x against 6.8 / 11.3 / 7.2x, FID <= 3x for 3 / 2 / 3
-types (README).  Since 2026-12-23, third session (ours, measured, README): each point also picks
-one of its pixel's 3x3 cells (``--subpixel 3``; ``1``, eq. 2's pixel centres: real horizontal
-strokes copied through six pixel centres score 2.8x the floor, through cells of a third of a
-pixel 1.3x), the vertical-turn-right-hook writes eight points (``--T_N_types
-vertical_turn_right_hook:8``; copied through six points it scores 3.1-4.1x, through eight
-1.3-1.7x), and selection samples at temperatures 1, 0.25 and 0.1 (0.5 was never the better pick).
-Since 2026-12-24 the two left-falling strokes clone for 2,000 steps (``--imitation_types
-short_left_falling:2000,long_left_falling:2000``; ``""``: every type ``--imitation``'s 1,000):
-on seeds 0 / 3 / 4 / 1 / 2 the short one 3.74 / 2.56 / 4.25 / 3.43 / 3.08x the floor against
-5.76 / 4.04 / 5.13 / 4.90 / 9.67x, the long one 2.91 / 5.41 / 2.74 / 1.63 / 1.88x against 4.64
-/ 4.01 / 4.09 / 3.15 / 3.14x (README); since 2026-12-24, second session, the right-falling stroke too
-(``right_falling:2000``): 3.15 / 2.91 / 1.29 / 2.65 / 1.53x against 3.55 / 2.91 / 1.76 / 2.18 /
-2.02x.  Since 2026-12-24, fifth session, the cloning's pool is 128 draws and the epochs a twentieth
-of the paper's (below): on seeds 0 / 3 / 4 the geometric mean 2.34 / 1.91 / 2.85 against 2.66 /
-2.44 / 2.09 on one set, 2.32 / 2.21 / 2.55 against 2.86 / 2.42 / 2.45 on the mean of ten sets,
-in 591-639 s against 844-975 s (README).  ``--imitation_schedule cosine`` anneals the cloning's learning rate from
-``--imitation_lr`` to 0 (an option, off: measured no better, README).
+strokes are KanjiVG's, drawn with the project's brush (``sim.strokes``).
+
+Our defaults, each a measured lever (``results/ablations/``; ``--paper true`` turns them all off):
+
+* G is cloned from the training strokes before Algorithm 1 (``--imitation 1000``, and 2,000 steps
+  for the two left-falling strokes and the right-falling stroke, ``--imitation-types``): each
+  stroke's likelihood under the best of one pool of 128 noise draws the batch shares
+  (``--imitation-pool 128``; ``--imitation-pool 0 --imitation-samples 16`` is the best of 16 draws
+  of its own; ``--imitation 0 --kl-to-start 0`` is the paper's random start).
+  ``--imitation-schedule cosine`` anneals the cloning's learning rate from ``--imitation-lr`` to 0.
+* Algorithm 1 runs under a penalty on G's divergence from the cloned G (``--kl-to-start 1``, KL
+  control; ``0`` lets it walk G off its cloned strokes while D is still at chance).
+* G writes ``T_N = 6`` points (paper 001's five, ``--T-N 5``, cut the corner of the
+  vertical-turn-right-hook, which writes eight, ``--T-N-types vertical_turn_right_hook:8``), each
+  point the centre of one of its pixel's 3x3 cells (``--subpixel 3``; ``1`` is eq. 2's pixel
+  centres).
+* Model selection on the validation split picks the checkpoint, G or its moving average, and the
+  softmaxes' sampling temperature (``--temperatures 1,0.25,0.1``; ``1`` samples as trained, as
+  the paper does).
 
 Scale: the paper trains 5,000 to 18,000 epochs per stroke type (section III-B), 64,500 in all;
 the default here is a twentieth of each but at least 800 (``epoch_scale = 0.05``, ``min_epochs =
-800``: 4,900 epochs in all, 0.08 of the paper's; a tenth, 7,050 epochs, until 2026-12-24, fifth
-session: on seeds 0 / 3 / 4 the three long types' kept epochs lay within the new count in 7 of
-the 9 type-seeds, and the kept strokes' FID held, README),
-which runs in ten to twelve minutes on the AMD machine's two CPU cores (two worker processes,
-``--workers``; 688 s on seed 0 on a day the code before, which wrote held-out strokes at every
-candidate, took 735 s), fifteen with the pool of 256 and a tenth of the epochs.
-``--epoch_scale 1 --min_epochs 1`` is the paper's schedule.
+800``: 4,900 epochs in all), in two worker processes (``--workers``).
+``--epoch-scale 1 --min-epochs 1`` is the paper's schedule.
 
 Report (``out/``): ``report.md``; ``summary.csv`` (per type, for the generator kept by model
 selection on the validation split: its epoch and kind, FID against held-out real strokes with
@@ -59,8 +39,8 @@ strokes the kept generator writes after training, the real-vs-real floor, KID, j
 variety, distinct images of 64, thickness along the stroke, point order, G's entropy given z);
 ``checkpoints.csv`` (every checkpoint, G and its moving average: validation and held-out
 scores, the latter blank at temperatures below 1 away from the start and the stages unless
-``--evaluate_all true``); ``history.csv`` (D's loss and outputs per epoch); ``findings.json`` (the summary, issue
-20's goals per type, what selection gains, wall and CPU time, the settings); figures
+``--evaluate-all true``); ``history.csv`` (D's loss and outputs per epoch); ``findings.json`` (the
+summary, the goals per type, what selection gains, wall and CPU time, the settings); figures
 ``stages.png`` (Fig. 4: samples at the early, middle and final stage), ``discriminator.png``
 (Fig. 6), ``final_samples.png`` (Fig. 7: the kept generator's strokes next to real ones),
 ``fid.png`` (FID over training, held out and validation, the kept generator marked).
@@ -104,25 +84,29 @@ class StrokesGanConfig(StrokeStudyConfig):
     """Paper 001's study (with the settings both strokes studies share, :class:`StrokeStudyConfig`)."""
 
     Z: int = 128  # noise dimension (section II-C)
-    T_N: int = 6  # trajectory points; paper 001's are 5 (section II-C); 6 measured (README), --T_N 5 the paper's
+    T_N: int = 6  # trajectory points; paper 001's are 5 (section II-C), --T-N 5
     T_N_types: str = "vertical_turn_right_hook:8"  # "type:points,...": where a type's points differ from T_N (measured)
     R_N: int = 20  # width levels (eq. 1)
-    subpixel: int = 3  # each point also picks one of its pixel's 3x3 cells (ours, measured, README); 1 = eq. 2's pixel centres
-    lr_g: float = 5e-4
-    lr_d: float = 2e-4
+    subpixel: int = 3  # each point also picks one of its pixel's 3x3 cells (ours, measured); 1 = eq. 2's pixel centres
+    lr_g: float = 5e-4  # G's Adam learning rate
+    lr_d: float = 2e-4  # D's Adam learning rate
     entropy_bonus: float = 0.0  # weight of G's softmax entropy given z in the loss (the RL entropy bonus)
     d_arch: str = "mlp"  # D: "mlp" (784-128-1, section II-B) or "cnn" (paper 002's convolutional D; ours)
-    imitation: int = 1000  # behaviour cloning steps before Algorithm 1 (measured, README; 0 = paper)
+    imitation: int = 1000  # behaviour cloning steps before Algorithm 1 (measured, results/ablations/; 0 = paper)
     imitation_samples: int = 16  # best of 16 noise draws per demonstration (measured; 1 = plain maximum likelihood)
-    imitation_pool: int = 128  # instead: each demonstration the best of one pool of 128 draws (measured; 0 = imitation_samples)
-    imitation_types: str = "short_left_falling:2000,right_falling:2000,long_left_falling:2000"  # their own cloning steps (measured, README)
-    kl_to_start: float = 1.0  # KL(G || the cloned G) in every g-step's loss (measured, README; 0 = none, the paper's)
-    temperatures: str = "1,0.25,0.1"  # softmax temperatures selection may pick (measured, README; "1" = as trained)
-    epochs: int = 0  # per stroke type; 0 = the paper's epochs (section III-B) x epoch_scale,
-    epoch_scale: float = 0.05  # but at least min_epochs (0.1 until 2026-12-24, fifth session; measured, README)
-    min_epochs: int = 800
+    imitation_pool: int = 128  # instead: each demonstration the best of one pool of 128 draws (measured; 0 =
+    #                            imitation_samples)
+    # their own cloning steps (measured, results/ablations/)
+    imitation_types: str = "short_left_falling:2000,right_falling:2000,long_left_falling:2000"
+    kl_to_start: float = 1.0  # KL(G || the cloned G) in every g-step's loss (measured, results/ablations/; 0 = none,
+    #                           the paper's)
+    temperatures: str = "1,0.25,0.1"  # softmax temperatures selection may pick (measured, results/ablations/; "1" = as
+    #                                   trained)
+    epochs: int = 0  # epochs per stroke type; 0 = the paper's epochs (section III-B) x epoch_scale
+    epoch_scale: float = 0.05  # the fraction of paper 001's epochs a type trains for (measured; CHANGELOG)
+    min_epochs: int = 800  # ... but at least this many epochs per type
     arm: str = "writer4"  # with writer="arm": paper 001 drives four of a 5-DOF arm's joints
-    out: str = "runs/strokes_gan"
+    out: str = "runs/strokes_gan"  # the study's folder: report, tables, figures, findings.json
 
     PAPER_TYPES: ClassVar[tuple[str, ...]] = PAPER_001_TYPES
     PAPER: ClassVar[dict] = {**StrokeStudyConfig.PAPER, "entropy_bonus": 0.0, "d_arch": "mlp", "T_N": 5,
@@ -176,7 +160,8 @@ def robot_for(cfg: StrokesGanConfig):
 def train_type(cfg: StrokesGanConfig, bench: StrokeBench, name: str, robot, bar=None) -> dict:
     """Algorithm 1 of paper 001 for one stroke type, with evaluations at the checkpoints."""
     return train_stroke_type(cfg, bench, name,
-                             lambda seed: StrokeGAN(robot, cfg.hyper(name), seed=seed, human_start=bench.human_starts[name]),
+                             lambda seed: StrokeGAN(robot, cfg.hyper(name), seed=seed,
+                                                    human_start=bench.human_starts[name]),
                              bar, measures=lambda gan, net: {"entropy_given_z": gan.entropy_given_z(net=net)})
 
 

@@ -13,34 +13,31 @@ proportion, eqs. 13-15) and one d-step (eq. 12), in the loop both strokes studie
 (``studies.strokes.training``).  Paper 002 gives ``k = 2`` loops for the simple strokes, 5 for the
 complex ones (section 2.2; which is which is not listed in the paper: ``PAPER_LOOPS`` takes the
 straight strokes horizontal, short left-falling and right-falling as simple, the turning or
-curving ones as complex); the default is 8 for every type (ours, measured: two points make one
-straight segment, which no real short left-falling or right-falling stroke is, and real strokes
-copied through five points score 7.0x and 13x the floor for the two hooks, through eight 1.6x and
-1.9x), ``--loops`` changes it and ``--paper true`` restores the paper's.  Model selection also
-picks the sampling temperature (``--temperatures``, default 1, 0.5, 0.25, 0.1: the Gaussian's
-spread at 1, half, a quarter, a tenth).  Before Algorithm 1 the LSTM is cloned from the training
-strokes (``--imitation 1500 --imitation_samples 8``, ours, measured, README; ``--imitation 0`` is
-the paper's random start).  ``--kl_to_start w`` (an option, off: measured worse here, README)
-adds the GAN's KL control, ``w`` times the Gaussians' KL from the cloned LSTM along the boards
-written.  Together: the geometric-mean FID over the floor 2.8-3.5 on seeds 0,
-3 and 4, against 3.3-5.2 with five loops and temperatures down to 0.25, and 7.6-9.4 without
-cloning (README).
+curving ones as complex); the default is 8 for every type (ours: two points make one straight
+segment, which no real short left-falling or right-falling stroke is, and real strokes copied
+through five points lie far above the floor for the two hooks, ``results/ablations/``),
+``--loops`` changes it and ``--paper true`` restores the paper's.  Model selection also picks
+the sampling temperature (``--temperatures``, default 1, 0.5, 0.25, 0.1: the Gaussian's spread at
+1, half, a quarter, a tenth).  Before Algorithm 1 the LSTM is cloned from the training strokes
+(``--imitation 1500 --imitation-samples 8``, ours; ``--imitation 0`` is the paper's random start).
+``--kl-to-start w`` (an option, off) adds the GAN's KL control, ``w`` times the Gaussians' KL from
+the cloned LSTM along the boards written.
 
 The robot is the fast writer, or with ``--writer arm`` paper 002's 3-DOF arm in pybullet
 (closed-form inverse kinematics, eqs. 5-8, ``sim.kinematics``), which writes every loop's
-segment in the physics simulation (about 20x slower than the fast writer; use fewer epochs).
+segment in the physics simulation (far slower than the fast writer; use fewer epochs).
 
 Scale: paper 002 does not give its number of epochs (paper 001, its predecessor, trains 5,000 to
-18,000 per type); the default, 900 epochs per type at batch 64 after 1,500 cloning steps, runs in about nine minutes
-on two CPU cores of the Xeon, twelve on the AMD machine (two worker processes, ``--workers``; 700 s on
-seed 0 on a day the code before, which wrote held-out strokes at every candidate, took 819 s).
+18,000 per type); the default is 900 epochs per type at batch 64 after 1,500 cloning steps, in two
+worker processes (``--workers``).
 
 Report (``out/``): ``report.md``; ``summary.csv`` (per type, for the generator kept by model
 selection on the validation split: its epoch and kind, FID against held-out real strokes with
 the start's (untrained, or cloned) and the last epoch's beside it, and its mean over ``kept_draws`` sets of
 strokes the kept generator writes after training, the real-vs-real floor, KID, judge accuracy,
 variety, distinct images of 64, thickness along the stroke, the fraction written in KanjiVG's
-point order); ``checkpoints.csv`` (held-out scores blank where the GAN's are); ``history.csv``; ``findings.json`` (with issue 20's goals per
+point order); ``checkpoints.csv`` (held-out scores blank where the GAN's are); ``history.csv``;
+``findings.json`` (with the goals per
 type, what selection gains, wall and CPU time); figures ``loops.png`` (Fig. 6: the image after
 each loop, early / middle / final stage), ``stages.png``, ``discriminator.png`` (Fig. 7),
 ``final_samples.png`` (Fig. 8: ten strokes of the kept generator per type next to real ones),
@@ -68,9 +65,8 @@ from studies.strokes.training import make_robot, train_stroke_type
 # section 2.2: 2 loops for the simple strokes, 5 for the complex ones (which is which: module docstring)
 PAPER_LOOPS = ("horizontal:2,short_left_falling:2,right_falling:2,"
                "horizontal_left_falling:5,long_left_falling:5,vertical_turn_right_hook:5,horizontal_hook:5")
-# ours (measured, README): 8 for every type; two points make a straight segment, and real strokes
-# rewritten through two points score 7.7-52x the real floor, through five 1.2-13x (the hooks 7.0x and
-# 13x), through eight 1.0-1.9x (StrokeBench.rewritten_fid)
+# ours: 8 for every type; two points make a straight segment, and real strokes rewritten through two
+# or five points lie far above the real floor for some types (StrokeBench.rewritten_fid)
 DEFAULT_LOOPS = ",".join(f"{part.split(':')[0]}:8" for part in PAPER_LOOPS.split(","))
 
 
@@ -92,15 +88,15 @@ class StrokesLstmConfig(StrokeStudyConfig):
     step_noise: int = 0  # noise numbers appended to the LSTM's input at every loop; 0 = the paper (c_0 only)
     direction: float = 1.0  # the start reward's weight (measured: every type in KanjiVG's order; 0 = paper)
     diversity: float = 0.5  # the entropy reward's weight (measured: variety >= 0.7 for every type; 0 = paper)
-    imitation: int = 1500  # behaviour cloning steps before Algorithm 1 (measured, README; 0 = paper)
+    imitation: int = 1500  # behaviour cloning steps before Algorithm 1 (measured, results/ablations/; 0 = paper)
     imitation_samples: int = 8  # best of 8 noise draws per demonstration (measured; 1 = plain maximum likelihood)
-    lr_g: float = 3e-4
-    lr_d: float = 1e-4
-    epochs: int = 900  # per stroke type (measured: 600 -> 900 lowers FID on every seed tried, README)
+    lr_g: float = 3e-4  # G's (the LSTM's) Adam learning rate
+    lr_d: float = 1e-4  # D's Adam learning rate
+    epochs: int = 900  # per stroke type (measured, results/ablations/)
     loop_view: str = "frame"  # the loop camera: "frame" (fixed board frame) or "trimmed" (W)
     loop_threshold: float = 0.5  # binarise the loop image (section 3.2); <= 0: keep grey levels
     arm: str = "three_dof"  # with writer="arm": paper 002's 3-DOF arm
-    out: str = "runs/strokes_lstm"
+    out: str = "runs/strokes_lstm"  # the study's folder: report, tables, figures, findings.json
 
     PAPER_TYPES: ClassVar[tuple[str, ...]] = PAPER_002_TYPES
     temperatures: str = "1,0.5,0.25,0.1"  # sampling temperatures selection may pick (measured; "1" = as trained)

@@ -7,8 +7,9 @@ variety of results was obtained based on the random vector of the c_0" and "some
 writing sequence was in accordance with human writing habits" (section 3.2).  Each measure here
 is defined so that the real strokes score what a human writer scores:
 
-* variety (:func:`studies.metrics.variety`, shared with the numerals study): mean pairwise distance of the strokes' features in the judge's feature space
-  (FID's, :mod:`studies.strokes.bench`), over that of as many held-out real strokes of the type.
+* variety (:func:`studies.metrics.variety`, shared with the numerals study): mean pairwise
+  distance of the strokes' features in the judge's feature space (FID's,
+  :mod:`studies.strokes.bench`), over that of as many held-out real strokes of the type.
   Real against real scores about 1; a generator that writes one stroke for every noise (mode
   collapse) scores 0.  :func:`distinct` counts the pixel-distinct images among 64 (paper 001's
   own, weaker, claim).
@@ -87,7 +88,8 @@ def thickness_variation(written_profiles: np.ndarray, real_profiles: np.ndarray)
     w, r = np.asarray(written_profiles, np.float64), np.asarray(real_profiles, np.float64)
     mw, mr = (w.mean(0) if len(w) else np.full(r.shape[1], np.nan)), r.mean(0)
     flat = not np.isfinite(mw).all() or mw.std() < 1e-9 or mr.std() < 1e-9
-    return {"cv": cv(w), "ratio": cv(w) / cv(r), "profile_r": float("nan") if flat else float(np.corrcoef(mw, mr)[0, 1])}
+    return {"cv": cv(w), "ratio": cv(w) / cv(r),
+            "profile_r": float("nan") if flat else float(np.corrcoef(mw, mr)[0, 1])}
 
 
 # --------------------------------------------------------------------------- direction

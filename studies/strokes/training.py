@@ -89,7 +89,7 @@ class Selection:
     A candidate is a checkpoint's generator (G, or its moving average when the learner keeps
     one) sampled at one of the study's temperatures (1: the policy as trained).
     ``"validation"``: the candidate with the lowest validation FID among those whose validation
-    strokes are at least ``min_variety`` as varied as the validation real strokes (issue 20's
+    strokes are at least ``min_variety`` as varied as the validation real strokes (the goal's
     0.7; 0: FID alone); when none is, the lowest validation FID of all (the first on a tie).
     ``"final"``: the papers' choice, the last epoch's generator (its moving average when there
     is one) at temperature 1.  :meth:`offer` sees a candidate's validation FID and variety
@@ -188,7 +188,7 @@ def train_stroke_type(cfg, bench: StrokeBench, name: str, make_learner, bar=None
 
     for _ in range(cfg.d_pretrain):  # D first learns the (cloned) G's strokes, so that the first
         # g-steps' rewards say something (SeqGAN's pre-training of D; an option: with a D at chance
-        # the normalised advantage walks G off its cloned start, but this measured no better, README)
+        # the normalised advantage walks G off its cloned start, but this measured no better, results/ablations/)
         d_step()
     reference = stream_seed(cfg.seed, name, "reference strokes")  # FID's held-out strokes, when fewer
     epochs = cfg.epochs_for(name)

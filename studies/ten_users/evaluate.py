@@ -36,7 +36,7 @@ def load_results(dirs: list[Path]) -> tuple[dict[str, np.ndarray], dict]:
         for r, name in enumerate(info["runs"]):
             images[name] = arr[r][:, None]
         meta["h_accuracy"].update(info["h_accuracy"])
-        for key in ("h_accuracy_decided", "h_accuracy_human"):  # absent before 2026-12-18
+        for key in ("h_accuracy_decided", "h_accuracy_human"):  # absent from older groups' results
             meta[key].update(info.get(key, {}))
         meta["answers"].update(info["answers"])
         meta["curves"].append(info["curves"])
@@ -119,7 +119,7 @@ class Evaluation:
     survey_counts: dict
     h_acc: dict  # user -> H's held-out agreement with the true utility
     efficiency: dict = field(default_factory=dict)
-    # issue 16's rulers, per run (user or NOPREF, numeral, seed): the fraction of its samples an
+    # the rulers, per run (user or NOPREF, numeral, seed): the fraction of its samples an
     # independent reader (studies.reader) reads as its numeral, and its variety (mean pairwise
     # distance in the FID features) over the discriminator-only run's of the same numeral and seed
     readability: dict = field(default_factory=dict)
@@ -185,7 +185,7 @@ def evaluate(study: StudyConfig, cfg: HitlConfig, users, images: dict, meta: dic
     mnist_stats = {d: feature_stats(f) for d, f in mnist_feats.items()}
     stats = {k: feature_stats(f) for k, f in feats.items()}  # each run's mean and covariance
 
-    # issue 16's rulers: readability by an independent reader, variety against the D-only run
+    # the rulers: readability by an independent reader, variety against the D-only run
     phase.stage("readability (kNN reader) and variety")
     reader, ceiling = KnnReader.for_digits(data), heldout_recall(data=data)
     readability, variety_of = {}, {}
@@ -242,7 +242,8 @@ def evaluate(study: StudyConfig, cfg: HitlConfig, users, images: dict, meta: dic
                 else:
                     inter_user[i, j] += block.mean() / len(nums)
     phase.stage(f"the permutation test ({study.permutations} permutations)")
-    perm = permutation_test(mats, labels, study.permutations, seed=study.seed) if len(seeds) > 1 and len(names) > 1 else {}
+    perm = (permutation_test(mats, labels, study.permutations, seed=study.seed)
+            if len(seeds) > 1 and len(names) > 1 else {})
     phase.advance()
     off = ~np.eye(len(names), dtype=bool)
     inter_mean = float(inter_user[off].mean()) if len(names) > 1 else float("nan")
@@ -283,5 +284,6 @@ def evaluate(study: StudyConfig, cfg: HitlConfig, users, images: dict, meta: dic
     survey_counts = {g: sum(1 for v in grades.values() if v == g) for g in GRADES}
     per_numeral = [[d, *ratio(m, labels)] for d, m in zip(nums, mats)]  # one seed: intra and ratio NaN
     return Evaluation(names, nums, seeds, n, t3, t3_headers, t3_rows, kid_rows, nopref_best, inter_user,
-                      perm, inter_mean, intra_mean, per_numeral, win_nopref, win_matrix, grades, survey_counts, h_acc, eff,
+                      perm, inter_mean, intra_mean, per_numeral, win_nopref, win_matrix, grades, survey_counts, h_acc,
+                      eff,
                       readability, variety_of, ceiling, nopref_vs_mnist, to_nopref, nopref_seed_fid, h_decided, h_human)

@@ -24,14 +24,15 @@ def findings_of(ev: Evaluation, meta: dict) -> dict:
         "inter_user_fid": ev.inter_mean, "intra_user_fid": ev.intra_mean, "divergence_ratio": ev.divergence_ratio,
         "permutation": ev.perm, "win_rate_vs_nopref": ev.win_nopref, "win_matrix": ev.win_matrix.tolist(),
         "survey": ev.grades, "h_accuracy": ev.h_acc,
-        "h_accuracy_decided": ev.h_acc_decided, "h_accuracy_human": ev.h_acc_human, "table3": {f"{u}/{d}": v for (u, d), v in ev.t3.items()},
+        "h_accuracy_decided": ev.h_acc_decided, "h_accuracy_human": ev.h_acc_human,
+        "table3": {f"{u}/{d}": v for (u, d), v in ev.t3.items()},
         "query_efficiency": ev.efficiency, "answers": meta["answers"],
         **rulers_of(ev),
     }
 
 
 def rulers_of(ev: Evaluation) -> dict:
-    """Issue 16's rulers in ``findings.json``: per user (and the D-only model) the mean and the
+    """The rulers in ``findings.json``: per user (and the D-only model) the mean and the
     worst run of the independent reader's readability and of the variety against the D-only run."""
     if not ev.readability:
         return {}
@@ -60,7 +61,8 @@ def write_tables(ev: Evaluation, out: Path) -> None:
     write_csv(out / "divergence_by_numeral.csv", ["numeral", "inter-user FID", "intra-user FID", "ratio"],
               ev.per_numeral)
     if ev.readability:
-        write_csv(out / "rulers.csv", ["run", "user", "numeral", "seed", "readability", "variety vs without preference"],
+        write_csv(out / "rulers.csv",
+                  ["run", "user", "numeral", "seed", "readability", "variety vs without preference"],
                   ruler_rows(ev))
     eff = ev.efficiency
     if eff:
@@ -172,7 +174,7 @@ def report_document(study: StudyConfig, cfg: HitlConfig, ev: Evaluation, meta: d
         doc.para("**Upper-bound ablation (`--reward oracle`)**: G was rewarded by each oracle user's true "
                  "utility in place of the preference network H; H still learned from the answers.")
     if study.h_model == "descriptors":
-        doc.para("**Descriptor H (`--h_model descriptors`)**: H was a Bradley-Terry model linear in the style "
+        doc.para("**Descriptor H (`--h-model descriptors`)**: H was a Bradley-Terry model linear in the style "
                  "descriptors and their squares (`oracles.style.descriptors`), fitted to the answers, in place "
                  "of the paper's CNN: it reads what the oracles measure, and learns from the answers which way "
                  "and how much each user cares.")

@@ -57,7 +57,8 @@ def test_critic_forward_backward(benchmark, peak, runs, peak_bound, size_bound):
             p.grad = None
         net(x).sum().backward()
     benchmark.pedantic(step, rounds=7 if runs > 1 else 50, iterations=1, warmup_rounds=1)
-    r = _report(benchmark, f"critic fwd+bwd, {runs} runs", benchmark.stats.stats.min, floor_of(CRITIC, runs, 64, True, peak))
+    r = _report(benchmark, f"critic fwd+bwd, {runs} runs", benchmark.stats.stats.min,
+                floor_of(CRITIC, runs, 64, True, peak))
     assert r["vs_peak"] <= peak_bound and r["vs_size"] <= size_bound, r
 
 
