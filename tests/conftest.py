@@ -36,3 +36,7 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if item.get_closest_marker("xdist_group") is None:
             item.add_marker(pytest.mark.xdist_group(item.path.name))
+        # benchmarks and the thorough tests are slow too, so that `-m "not slow"` (which replaces
+        # addopts' -m) keeps them out of the fast tier
+        if item.get_closest_marker("benchmark") or item.get_closest_marker("thorough"):
+            item.add_marker(pytest.mark.slow)

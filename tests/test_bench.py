@@ -21,6 +21,7 @@ from tests_support import InkRater
     (False, HitlConfig(N=16, K=4)),
     (True, HitlConfig(alpha="paper")),  # eq. 13: alpha > 0 from i = 1, so H scores the writing
 ])
+@pytest.mark.slow
 def test_floor_flops_are_the_flops_torch_counts(preference, cfg):
     spec = RunSpec("ink/4" if preference else "nopref/4", 4, user="ink" if preference else "", preference=preference)
     algo = Algorithm2([spec], {"ink": InkRater()} if preference else {}, cfg)
@@ -42,6 +43,7 @@ def test_the_products_of_a_pass_are_its_flops():
     assert [(p.m, p.k, p.n) for p in conv1] == [(4 * 196, 25, 10), (25, 4 * 196, 10)]
 
 
+@pytest.mark.slow
 def test_h_training_floor_counts_distinct_pairs():
     cfg = HitlConfig()
     # with 10 answers and 32 draws about 9.6 distinct pairs are computed, not 32

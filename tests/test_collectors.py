@@ -87,6 +87,7 @@ def test_fast_collector_is_batched_and_reproducible():
         np.testing.assert_array_equal(writer.write(act).images, td["next", "image"].reshape(-1, 1, 28, 28).numpy())
 
 
+@pytest.mark.slow
 @pytest.mark.filterwarnings("ignore:SharedMemWeightSyncScheme:FutureWarning")
 def test_multisync_collector_with_two_arm_workers_matches_a_single_arm():
     multi = MultiSyncCollector([arm_env, arm_env], trajectory_policy(), frames_per_batch=4 * B,

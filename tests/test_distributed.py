@@ -13,7 +13,7 @@ from sim.arm import ArmWriter
 from tests_support import InkRater, train_recording_batches
 
 # a local Ray cluster: never two at once on one machine (test workers share this file's group, conftest)
-pytestmark = pytest.mark.xdist_group("ray")
+pytestmark = [pytest.mark.xdist_group("ray"), pytest.mark.slow]
 
 CFG = HitlConfig(T=4, H=1, S=2, K=2, N=8, d_batch=4, h_steps=2, writer="arm", seed=3)
 SPECS = [RunSpec("ink/1", 1, user="ink", seed=0), RunSpec("nopref/7", 7, preference=False, seed=0)]

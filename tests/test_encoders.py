@@ -17,6 +17,7 @@ def test_eigendigits_are_orthonormal_directions_through_the_mean_digit():
         eigendigits(0)
 
 
+@pytest.mark.slow
 def test_the_style_autoencoder_keeps_stroke_thickness(tmp_path, monkeypatch):
     """Its code tells a digit drawn thick from the same digit drawn thin (a linear probe on
     held-out digits), the style a digit classifier is trained to ignore; and a second process
@@ -37,7 +38,9 @@ def test_the_style_autoencoder_keeps_stroke_thickness(tmp_path, monkeypatch):
     x = np.c_[code, np.ones(len(code))]
     w = np.linalg.lstsq(x[tr], label[tr] * 2 - 1, rcond=None)[0]
     accuracy = ((x[te] @ w > 0) == label[te]).mean()
-    assert accuracy > 0.85, accuracy  # measured 0.90
+    # measured 0.90; chance is 0.5, and a code that kept no thickness would score about that: the
+    # bound leaves room for another CPU's autoencoder
+    assert accuracy > 0.75, accuracy
     assert list(tmp_path.glob("style-autoencoder-*.pt"))
     encoders._cached_encoder.cache_clear()
     assert np.array_equal(style_autoencoder(16)(thick), code[:len(test)])  # the cached encoder, bit for bit

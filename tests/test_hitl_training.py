@@ -24,6 +24,7 @@ def _state_equal(a, b):
     return all(torch.equal(a[k], b[k]) for k in a) and a.keys() == b.keys()
 
 
+@pytest.mark.slow
 def test_preference_network_learns_a_known_utility():
     rater = InkRater()
     cfg = HitlConfig(T=64, H=1, S=2, K=10, N=32, seed=3)
@@ -39,6 +40,7 @@ def test_preference_network_learns_a_known_utility():
     assert acc > 0.8, acc
 
 
+@pytest.mark.slow
 def test_discriminator_alone_teaches_a_recognisable_numeral(mnist):
     from studies.metrics import FeatureExtractor
 
@@ -49,6 +51,7 @@ def test_discriminator_alone_teaches_a_recognisable_numeral(mnist):
     assert recognised > 0.5, recognised  # chance is 0.1
 
 
+@pytest.mark.slow
 def test_entropy_reward_makes_the_writing_depend_on_the_noise(mnist):
     """With beta = 0 (the paper) G drifts towards ignoring z; the kNN entropy reward keeps the
     mean trajectories G(z) of different z apart (measured: 1.39-1.68x wider per numeral, 1.51x on average)."""
@@ -72,13 +75,14 @@ def test_same_seed_same_numbers_and_checkpoints_resume(tmp_path):
     b = Algorithm2(specs, {"ink": InkRater()}, cfg).train()
     assert a.history == b.history and _state_equal(a.G.state_dict(), b.G.state_dict())
     # stop at 10, resume from the checkpoint in a new object, finish: identical to uninterrupted
-    c = Algorithm2(specs, {"ink": InkRater()}, cfg, out_dir=tmp_path).train(until=10)
+    _ = Algorithm2(specs, {"ink": InkRater()}, cfg, out_dir=tmp_path).train(until=10)
     assert (tmp_path / "checkpoint.pt").exists()
     torch.load(tmp_path / "checkpoint.pt", weights_only=True)  # loads without pickled code
     d = Algorithm2(specs, {"ink": InkRater()}, cfg, out_dir=tmp_path)
     assert d.iteration == 10
     d.train()
-    assert _state_equal(a.G.state_dict(), d.G.state_dict()) and _state_equal(a.pref.net.state_dict(), d.pref.net.state_dict())
+    assert (_state_equal(a.G.state_dict(), d.G.state_dict())
+            and _state_equal(a.pref.net.state_dict(), d.pref.net.state_dict()))
     with pytest.raises(ValueError, match="different configuration"):
         Algorithm2(specs, {"ink": InkRater()}, HitlConfig(T=21, H=3, S=2, K=4, N=16), out_dir=tmp_path)
 
@@ -116,7 +120,8 @@ def test_pair_pool_chooses_among_recent_iterations_and_resumes_mid_window(tmp_pa
     assert d.iteration == 15 and sorted(d._pair_pool) == [14]
     d.train()
     assert a.history == d.history
-    assert _state_equal(a.G.state_dict(), d.G.state_dict()) and _state_equal(a.pref.net.state_dict(), d.pref.net.state_dict())
+    assert (_state_equal(a.G.state_dict(), d.G.state_dict())
+            and _state_equal(a.pref.net.state_dict(), d.pref.net.state_dict()))
     one = Algorithm2(specs, {"ink": InkRater()}, HitlConfig(**{**cfg.__dict__, "pair_pool": 1})).train()
     assert not _state_equal(one.pref.net.state_dict(), a.pref.net.state_dict())  # the pool changed the pairs
     with pytest.raises(ConfigError, match="pair_pool=5"):
@@ -147,7 +152,8 @@ def test_query_sigma_shows_wider_writing_of_the_current_generator_and_leaves_tra
         def _query_writing(self, i):
             images, xi = super()._query_writing(i)
             with torch.no_grad():
-                means[i] = self.G(torch.randn(self.R, 4096, self.cfg.z_dim, generator=torch.Generator().manual_seed(i)))[0].mean(0)
+                means[i] = self.G(torch.randn(self.R, 4096, self.cfg.z_dim,
+                                              generator=torch.Generator().manual_seed(i)))[0].mean(0)
             return images, xi
 
     means = {}
@@ -158,7 +164,7 @@ def test_query_sigma_shows_wider_writing_of_the_current_generator_and_leaves_tra
         for t in (left, right):  # not an image of the iteration's own batch
             assert np.abs(acts - t).reshape(len(acts), -1).max(-1).min() > 1e-3
     # spread about the mean: the queries' trajectories against the batch's (sigma 3 against Sigma 1)
-    q_dev = np.concatenate([np.stack([l, r]) - means[i].numpy() for i, l, r in shown])
+    q_dev = np.concatenate([np.stack([left, right]) - means[i].numpy() for i, left, right in shown])
     b_dev = np.concatenate([(batches[i][0] - batches[i][1]).numpy() for i in cfg.rounds])
     assert 2.0 < q_dev.std() / b_dev.std() < 4.5
     paper = Algorithm2(specs, {"ink": InkRater()}, HitlConfig(**base)).train(until=cfg.rounds[0] + 1)
@@ -179,11 +185,13 @@ def test_query_sigma_shows_wider_writing_of_the_current_generator_and_leaves_tra
         HitlConfig(query_sigma=2, pair_pool=3)
 
 
+@pytest.mark.slow
 def test_sigkill_mid_session_loses_no_answer_and_resumes(tmp_path):
     log_path, out = tmp_path / "log.sqlite", tmp_path / "run"
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [HERE, os.environ.get("PYTHONPATH")])))
     proc = subprocess.Popen([sys.executable, os.path.join(HERE, "workers", "resume_worker.py"), str(log_path),
-                             str(out), "0.03"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)  # tests_support
+                             str(out), "0.03"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            env=env)  # tests_support
     deadline = time.time() + 120
     n = 0
     while time.time() < deadline:
@@ -214,7 +222,8 @@ def test_sigkill_mid_session_loses_no_answer_and_resumes(tmp_path):
     assert len(after) == total and len({(r[1], r[2], r[3]) for r in after}) == total
     assert rater.calls == total - len(before)  # committed queries were not asked again
     # and the result is the one an uninterrupted session gives
-    ref = Algorithm2(ink_run_specs(), {"ink": InkRater()}, checkpointing_config(), log=ComparisonLog(tmp_path / "ref.sqlite")).train()
+    ref = Algorithm2(ink_run_specs(), {"ink": InkRater()}, checkpointing_config(),
+                     log=ComparisonLog(tmp_path / "ref.sqlite")).train()
     assert _state_equal(ref.G.state_dict(), resumed.G.state_dict())
     assert _state_equal(ref.pref.net.state_dict(), resumed.pref.net.state_dict())
 

@@ -10,6 +10,7 @@ on another random stream than the runs that load it.
 And the judge's fast pooling (sim.classifier.max_pool_2x2) gives max_pool2d's numbers exactly.
 """
 import numpy as np
+import pytest
 import torch
 
 from sim.classifier import GlyphClassifier, cached_classifier, max_pool_2x2
@@ -62,6 +63,7 @@ def _want_the_judge(path, log, out):
     torch.save(cached_module(path, lambda: torch.nn.Linear(3, 2), train).state_dict(), out)
 
 
+@pytest.mark.slow
 def test_two_processes_that_want_one_judge_at_once_train_it_once(tmp_path):
     """Two studies (or two test workers) starting together: the second waits for the first's
     judge and loads it, instead of training its own copy beside it."""

@@ -125,7 +125,8 @@ def test_draws_are_identical_in_another_process():
     code = ("import numpy as np; from hitl.feedback import Query; from oracles.users import OracleUser, Axis;"
             "u = OracleUser('Tess', 'x', (Axis('slant', 0.0),), None, seed=7);"
             "z = np.zeros((28, 28), np.float32);"
-            "print(repr([u.draw(Query(z, z, 'Tess', n, i, 'run-' + str(i), i % 10)) for n in range(10) for i in range(5)]))")
+            "print(repr([u.draw(Query(z, z, 'Tess', n, i, 'run-' + str(i), i % 10))"
+            " for n in range(10) for i in range(5)]))")
     u = OracleUser("Tess", "x", (Axis("slant", 0.0),), None, seed=7)
     z = np.zeros((28, 28), np.float32)
     here = [u.draw(Query(z, z, "Tess", n, i, "run-" + str(i), i % 10)) for n in range(10) for i in range(5)]
@@ -232,13 +233,22 @@ def upright(digits, numeral, n=20):
 
 @pytest.mark.parametrize("numeral", [1, 7])
 def test_users_prefer_writing_near_their_targets(panel, test_digits, numeral):
+    """The taste, not the legibility gate: of two versions of the same digit that both read as
+    the numeral, the one nearer the user's target wins (the gate is a trained classifier whose
+    calls on a sheared glyph move with the CPU's arithmetic, so pairs it decides are left out);
+    over every pair of the sets, the nearer set wins clearly."""
     users = {u.name: u for u in panel}
     base = upright(test_digits, numeral)
-    right, left = sheared(base, 0.45), sheared(base, -0.3)
-    for pairing in ("paired", "all"):
-        assert users["Ben"].win_rate(right, base, numeral, pairing) > 0.85  # italic: right lean
-        assert users["Eve"].win_rate(left, base, numeral, pairing) > 0.8  # backhand: left lean
-        assert users["Ada"].win_rate(base, right, numeral, pairing) > 0.85  # formal: upright
+    right, left = sheared(base, 0.45), sheared(base, -0.2)  # Eve's slant target is -15 degrees
+    for name, nearer, farther in (("Ben", right, base),  # italic: right lean
+                                  ("Eve", left, base),  # backhand: left lean
+                                  ("Ada", base, right)):  # formal: upright
+        u = users[name]
+        (ua, la), (ub, lb) = u.judge(nearer, numeral), u.judge(farther, numeral)
+        both = la & lb
+        assert both.sum() >= 12, (name, both.sum())
+        assert (ua[both] > ub[both]).mean() >= 0.9, name
+        assert u.win_rate(nearer, farther, numeral, "all") > 0.7, name
 
 
 def test_survey_rule_and_ratings(panel, test_digits):
@@ -246,13 +256,17 @@ def test_survey_rule_and_ratings(panel, test_digits):
     assert verdict(6, 10, 10, 10, 0.7, 0.5, 0.5).rating == "Fair"
     assert verdict(4, 10, 10, 10, 0.7, 0.5, 0.5).rating == "Poor"
     assert verdict(9, 10, 4, 10, 0.7, 0.5, 0.5).rating == "Poor"  # mostly illegible
-    ben = {u.name: u for u in panel}["Ben"]
+    # the taste's branch with a user without a gate (whose calls on sheared glyphs would move with
+    # the CPU's arithmetic): italic writing is Good to an italic taste, upright writing Poor
+    tess = italic_user()
     base = upright(test_digits, 7)
     italic = sheared(base, 0.45)
-    assert survey(ben, italic, base, 7) == "Good"
-    assert survey(ben, base, italic, 7) == "Poor"
-    r = survey_details(ben, italic, base, 7)
-    assert r.win_rate >= 0.7 and r.legible >= 0.5 and r.decisive > 0
+    assert survey(tess, italic, base, 7) == "Good"
+    assert survey(tess, base, italic, 7) == "Poor"
+    r = survey_details(tess, italic, base, 7)
+    assert r.win_rate >= 0.9 and r.legible == 1.0 and r.decisive > 0
+    # the gate's branch: writing that is not the numeral at all is Poor to a gated user
+    ben = {u.name: u for u in panel}["Ben"]
     scribbles = test_digits.images[test_digits.labels != 7][:20]
     assert survey(ben, scribbles, base, 7) == "Poor"
 

@@ -138,6 +138,7 @@ def test_any_panel_file_loads_or_raises_panel_error(tmp_path_factory, images, da
     _finite_judgement(users, images)
 
 
+@pytest.mark.slow
 def test_a_panel_of_120000_users_loads_and_its_duplicates_are_found():
     """The duplicate-name check is linear: a huge panel is read in seconds, not hours."""
     users = [{"name": f"u{i}", "description": "d", "axes": {"slant": {"target": 0.0}}} for i in range(120_000)]

@@ -152,27 +152,47 @@ def test_selection_snapshots_only_a_candidate_that_becomes_the_best():
     assert final.kept_snapshot == "last"
 
 
-def test_the_kept_generator_writes_its_own_strokes_again_after_training(bench):
+def make_selection_pick(monkeypatch, key: tuple) -> None:
+    """Model selection keeps the candidate ``(iteration, generator, temperature)``, whatever its
+    validation FID (it is given the lowest), so a test builds the case it needs instead of
+    hoping that training, whose scores move with the CPU's arithmetic, lands on it."""
+    from studies.strokes.training import Selection
+
+    offer = Selection.offer
+
+    def picked(self, iteration, generator, val_fid, val_variety, payload=None, temperature=1.0, snapshot=None):
+        if (iteration, generator, temperature) == key:
+            val_fid, val_variety = -1.0, max(val_variety, self.min_variety)
+        return offer(self, iteration, generator, val_fid, val_variety, payload, temperature, snapshot)
+
+    monkeypatch.setattr(Selection, "offer", picked)
+
+
+def test_the_kept_generator_writes_its_own_strokes_again_after_training(bench, monkeypatch):
     """The kept generator's weights are snapshotted when selection takes it: its first set of
     strokes after training is the kept candidate's own (the same FID, exactly), the others are
     new sets of the same generator (FIDs that differ, around it)."""
+    make_selection_pick(monkeypatch, (10, "EMA", 1.0))  # kept before the end: its weights come from the snapshot
     cfg = gan_study.StrokesGanConfig(types="horizontal", epochs=30, checkpoints=3, n_eval=40, ema=0.9,
                                      temperatures="1,0.25", kept_draws=4, progress=False, imitation=30,
-                                     imitation_pool=256)  # a setting whose kept candidate is not the last epoch's
+                                     imitation_pool=256)
     r = gan_study.train_type(cfg, bench, "horizontal", FastWriter(n_points=cfg.T_N).write)
     kept = next(x for x in r["checkpoints"] if (x["iteration"], x["generator"], x["temperature"]) ==
                 (r["chosen"]["iteration"], r["chosen"]["generator"], r["chosen"]["temperature"]))
-    assert r["chosen"]["iteration"] < cfg.epochs  # kept before the end: the weights came from the snapshot
+    assert (r["chosen"]["iteration"], r["chosen"]["generator"]) == (10, "EMA")
     assert len(r["kept_fids"]) == 4 and r["kept_fids"][0] == kept["fid"]
     assert len(set(r["kept_fids"])) == 4
 
 
-def test_held_out_scores_only_where_read_change_no_number(bench):
+@pytest.mark.slow
+def test_held_out_scores_only_where_read_change_no_number(bench, monkeypatch):
     """``evaluate_all`` false (the default) writes held-out strokes at temperature 1, at the start
     and at the stages only; a candidate elsewhere is scored on validation alone (NaN held-out).
-    Here the kept one is such a candidate (G at epoch 20, not a stage, at temperature 0.25): its
+    Here the kept one is such a candidate (G at epoch 20, not a stage, at temperature 0.25: made
+    the selection's pick by giving it the lowest validation FID, whatever training gives): its
     held-out scores come from the same strokes written again after training, so every number,
     the summary's included, equals those of a run that scores every candidate."""
+    make_selection_pick(monkeypatch, (20, "G", 0.25))
     kw = dict(types="horizontal", epochs=30, checkpoints=6, n_eval=40, temperatures="1,0.25", kept_draws=2,
               progress=False, imitation=30, imitation_pool=256, seed=2)
     cfgs = [gan_study.StrokesGanConfig(evaluate_all=every, **kw) for every in (True, False)]
@@ -197,6 +217,7 @@ def test_held_out_scores_only_where_read_change_no_number(bench):
     assert drop(gan_study.summarise(cfgs[0], bench, [full])) == drop(gan_study.summarise(cfgs[1], bench, [lean]))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("reference", ["validation", "train+validation"])
 def test_model_selection_never_reads_the_held_out_split(bench, reference):
     """Train twice, the second time with every held-out image replaced by noise: the same
@@ -204,7 +225,8 @@ def test_model_selection_never_reads_the_held_out_split(bench, reference):
     either selection reference (the validation split, or the training and validation strokes)."""
     more = {"select_reference": reference, "val_strokes": 60} if reference != "validation" else {}
     cfg = gan_study.StrokesGanConfig(types="horizontal", epochs=40, checkpoints=4, n_eval=40, ema=0.9,
-                                     select="validation", progress=False, imitation=50, **more)  # cloning reads train only
+                                     select="validation", progress=False,
+                                     imitation=50, **more)  # cloning reads train only
     write = FastWriter(n_points=cfg.T_N).write
     a = gan_study.train_type(cfg, bench, "horizontal", write)
     t = bench.test
