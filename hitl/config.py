@@ -76,7 +76,7 @@ class HitlConfig:
     diversity: float = 0.5  # beta: weight of the kNN entropy reward added to eq. 12 (paper: 0)
     diversity_k: int = 3  # its k-th nearest neighbour within the run's batch
     diversity_fade: bool = True  # preference runs: beta (1 - alpha), the entropy reward gives way to H's
-    selection: str = "active"  # "random" (Algorithm 1, line 5) or "active" (ensemble disagreement)
+    selection: str = "active"  # "random" (Algorithm 1, line 5), "active" (ensemble disagreement) or MODULE:RULE
     ensemble: int = 3  # preference networks per run (>= 2 for active selection); r^HP is their mean
     pair_pool: int = 1  # pairs chosen among the writing of the last pair_pool iterations (ours; 1: this batch, line 5)
     query_sigma: float = 0.0  # pairs among N numerals written xi ~ N(G(z), query_sigma^2 I) (ours; 0: this batch, line
@@ -95,10 +95,13 @@ class HitlConfig:
 
     def validate(self):
         choices = dict(alpha=("paper", "delayed"), reward_scale=("paper", "standardized"),
-                       baseline=("none", "mean"), selection=("random", "active"), writer=("fast", "arm"))
+                       baseline=("none", "mean"), writer=("fast", "arm"))
         for name, ok in choices.items():
             if getattr(self, name) not in ok:
                 raise ConfigError(f"{name} must be one of {', '.join(ok)}; got {getattr(self, name)!r}")
+        from hitl.selection import check_selection
+
+        check_selection(self.selection)  # by name, or a rule that imports
         for name in ("T", "S", "K", "N", "N_p", "z_dim", "d_steps", "h_steps", "h_batch", "ensemble",
                      "checkpoint_every"):
             if getattr(self, name) < 1:

@@ -27,7 +27,7 @@ import torch
 from hitl.clock import PartClock
 from hitl.feedback import FeedbackSource, Query, answer_all, quantize
 from hitl.preference import PreferenceModel
-from hitl.selection import SELECTIONS, select_pairs
+from hitl.selection import check_selection, select_pairs, uses_scores
 
 
 @dataclass(frozen=True)
@@ -52,8 +52,7 @@ class PreferenceRound:
 
     def __init__(self, model: PreferenceModel, sources: Mapping[str, FeedbackSource], askers: Sequence[Asker],
                  K: int, selection: str = "active", h_steps: int = 20, h_batch: int = 32, h_replay: bool = True):
-        if selection not in SELECTIONS:
-            raise ValueError(f"selection must be one of {', '.join(SELECTIONS)}; got {selection!r}")
+        check_selection(selection)
         missing = sorted({a.user for a in askers} - set(sources))
         if missing:
             raise ValueError(f"no feedback source for user(s): {', '.join(missing)}")
@@ -80,7 +79,7 @@ class PreferenceRound:
     # -- 1. select (line 5) -------------------------------------------------------------------
     def select(self, iteration: int, images: torch.Tensor, rngs, trajectories=None) -> dict[str, list]:
         """Each user's queries, ``{user: [(p, Query), ...]}`` in run order."""
-        members = self.model.member_scores(images) if self.selection == "active" else None
+        members = self.model.member_scores(images) if uses_scores(self.selection) else None
         n = images.shape[1]
         queries: dict[str, list[tuple[int, Query]]] = {}
         for p, who in enumerate(self.askers):

@@ -25,7 +25,9 @@ same structure)::
     name = "Ada"                       # required, unique
     description = "formal: ..."        # required, one line
     seed = 1                           # optional non-negative integer (default: derived from the name)
-    [users.axes]                       # required: measurement = {target, weight, scale, units}
+    taste = "my_tastes.py:top_heavy"   # optional: any function of the images, by import path (a
+    taste_weight = 2.0                 # relative FILE.py is found beside the panel file), and its weight
+    [users.axes]                       # required (unless a taste is given): measurement = {target, ...}
     print_likeness = { target = 2.5, weight = 3.0 }            # units "z" (default) or "raw"
     slant = { target = 0.0, scale = 8.0, units = "raw", weight = 2.0 }
     thickness = { target = 1.0, drift = -0.5 }                 # drift: the target's move per 100
@@ -66,8 +68,9 @@ from sim.seeding import stream_seed
 DEFAULT_PANEL = Path(__file__).parent / "panels" / "default.toml"
 TOP_FIELDS = {"title", "defaults", "users"}
 USER_FIELDS = {"name", "description", "seed", "temperature", "mistake_rate", "both_threshold", "gate", "axes",
-               "skip_threshold", "position_bias", "fatigue", "fatigue_neither", "inconsistency"}
-DEFAULT_FIELDS = USER_FIELDS - {"name", "description", "axes", "seed"}
+               "skip_threshold", "position_bias", "fatigue", "fatigue_neither", "inconsistency", "taste",
+               "taste_weight"}
+DEFAULT_FIELDS = USER_FIELDS - {"name", "description", "axes", "seed", "taste", "taste_weight"}
 AXIS_FIELDS = {"target", "weight", "scale", "units", "drift"}
 GATE_FIELDS = {"weight", "confident", "illegible", "typical_weight", "atypical"}
 
@@ -197,16 +200,33 @@ def _user(raw, defaults: dict, where: str, source: str) -> OracleUser:
         gate = _gate(base_gate, f"{source}: defaults.gate", None)
     else:
         gate = Gate()
-    if "axes" not in u:
-        raise PanelError(f"{where}.axes: missing (a table of measurement = {{target, weight, ...}})")
-    axes_t = _table(u["axes"], f"{where}.axes")
-    if not axes_t:
-        raise PanelError(f"{where}.axes: a user needs at least one axis")
+    taste = u.get("taste", "")
+    if not isinstance(taste, str):
+        raise PanelError(f"{where}.taste: expected an import path, MODULE:FUNCTION or FILE.py:FUNCTION; got {taste!r}")
+    if taste:
+        kw["taste"] = _beside(taste, source)
+        if "taste_weight" in u:
+            kw["taste_weight"] = _number(u["taste_weight"], f"{where}.taste_weight", "weight")
+    if "axes" not in u and not taste:
+        raise PanelError(f"{where}.axes: missing (a table of measurement = {{target, weight, ...}}, or a taste)")
+    axes_t = _table(u.get("axes", {}), f"{where}.axes")
+    if not axes_t and not taste:
+        raise PanelError(f"{where}.axes: a user needs at least one axis (or a taste)")
     axes = tuple(_axis(m, v, f"{where}.axes.{m}") for m, v in axes_t.items())
     try:
         return OracleUser(name=name, description=desc, axes=axes, gate=gate, seed=seed, **kw)
     except ValueError as exc:  # a rule the checks above do not cover
         raise PanelError(f"{where}: {exc}") from None
+
+
+def _beside(taste: str, source: str) -> str:
+    """A taste's ``FILE.py:FUNCTION`` with a relative file found beside the panel file."""
+    where, _, attr = taste.rpartition(":")
+    if where.endswith(".py") and not Path(where).is_absolute():
+        near = Path(source).parent / where
+        if near.is_file():
+            return f"{near.resolve()}:{attr}"
+    return taste
 
 
 def parse_panel(data, source: str = "panel") -> list[OracleUser]:
@@ -255,6 +275,9 @@ def panel_to_toml(users: list[OracleUser], title: str | None = None) -> str:
             lines.append("gate = false")
         else:
             lines.append(f"gate = {_toml_value(d['gate'])}")
+        for k in ("taste", "taste_weight"):
+            if k in d:
+                lines.append(f"{k} = {_toml_value(d[k])}")
         lines.append("[users.axes]")
         for m, a in d["axes"].items():
             lines.append(f"{m} = {_toml_value(a)}")

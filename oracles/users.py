@@ -259,6 +259,11 @@ class OracleUser:
     fatigue_neither: float = 0.0
     inconsistency: float | None = None
     skip_threshold: float = 0.0
+    # a taste from outside the package, by import path (MODULE:FUNCTION or FILE.py:FUNCTION):
+    # ``taste(images [B, 28, 28] in [0, 1], numerals [B]) -> [B]`` higher for writing the user
+    # prefers, added to the axes' terms at ``taste_weight`` (clipped to what one axis can weigh)
+    taste: str = ""
+    taste_weight: float = 1.0
 
     kind: ClassVar[str] = "oracle"
 
@@ -284,6 +289,28 @@ class OracleUser:
         seed_ok = not isinstance(self.seed, bool) and isinstance(self.seed, (int, np.integer))
         if not (seed_ok and 0 <= self.seed <= SEED_MAX):
             raise ValueError(f"user {self.name}: seed must be an integer in [0, 2**63 - 1]; got {self.seed!r}")
+        if not isinstance(self.taste, str):
+            raise ValueError(f"user {self.name}: taste must be an import path, MODULE:FUNCTION; got {self.taste!r}")
+        why = out_of_range("weight", self.taste_weight)
+        if why:
+            raise ValueError(f"user {self.name}: taste_weight {why}")
+        if self.taste:
+            self._taste_function()  # it imports and is callable, or the user is refused now
+
+    def _taste_function(self):
+        from sim.plugins import load_plugin
+
+        return load_plugin(self.taste, f"user {self.name}'s taste")
+
+    def _taste_term(self, x: np.ndarray, nums: np.ndarray) -> np.ndarray:
+        """The taste's share of the utility, in ``[-taste_weight, taste_weight] * TERM_MAX``."""
+        if not self.taste:
+            return np.zeros(len(nums), np.float64)
+        t = np.asarray(self._taste_function()(x[:, 0] if x.ndim == 4 else x, nums), np.float64)
+        if t.shape != (len(nums),) or not np.isfinite(t).all():
+            raise ValueError(f"user {self.name}'s taste {self.taste}: expected {len(nums)} finite numbers, "
+                             f"one per image; got shape {t.shape}")
+        return self.taste_weight * np.clip(t, -TERM_MAX, TERM_MAX)
 
     # ------------------------------------------------------------------ judgement of images
     @property
@@ -293,7 +320,7 @@ class OracleUser:
     @property
     def utility_floor(self) -> float:
         """Utilities of illegible images lie below this; every legible image's lie above it."""
-        style_min = -sum(a.weight for a in self.axes) * TERM_MAX
+        style_min = -(sum(a.weight for a in self.axes) + (self.taste_weight if self.taste else 0.0)) * TERM_MAX
         g = self.gate
         gate_min = -(g.weight * math.log(g.confident / g.illegible) + g.typical_weight * g.atypical) if g else 0.0
         return style_min + gate_min - FLOOR_MARGIN
@@ -305,15 +332,15 @@ class OracleUser:
         x = as_images(images)
         nums = as_numerals(numeral, len(x))
         measures, p, atyp = perceive(x, nums)
-        return self._utility(measures, p, atyp, nums, number)
+        return self._utility(measures, p, atyp, nums, number, self._taste_term(x, nums))
 
     @property
     def drifts(self) -> bool:
         return any(a.drift != 0.0 for a in self.axes)
 
     def _utility(self, measures: dict, p: np.ndarray, atyp: np.ndarray,
-                 nums: np.ndarray, number=0) -> tuple[np.ndarray, np.ndarray]:
-        u = np.zeros(len(nums), np.float64)
+                 nums: np.ndarray, number=0, taste=None) -> tuple[np.ndarray, np.ndarray]:
+        u = np.zeros(len(nums), np.float64) if taste is None else np.array(taste, np.float64)
         for a in self.axes:
             u += a.term(measures[a.measure], nums, number)
         if self.gate is None:
@@ -517,6 +544,8 @@ class OracleUser:
             v = getattr(self, k)
             if v != off:
                 d[k] = float(v)
+        if self.taste:
+            d["taste"], d["taste_weight"] = self.taste, float(self.taste_weight)
         d["axes"] = {a.measure: {"target": a.target, "weight": a.weight, "scale": a.scale, "units": a.units,
                                  **({"drift": a.drift} if a.drift else {})}
                      for a in self.axes}

@@ -8,6 +8,7 @@ from hitl.config import HitlConfig
 from hitl.curves import check_logger
 from hitl.feedback import check_user_name
 from sim.config import ConfigError
+from sim.plugins import is_plugin, load_plugin
 from sim.writers import WRITERS
 
 H_MODELS = ("cnn", "descriptors")
@@ -54,8 +55,9 @@ class StudyConfig:
     seed: int = 0  # seed of evaluation sampling and the permutation test
     reward: str = "learned"  # r^HP from H ("learned") or, an upper-bound ablation, the oracle
     #                          users' true utilities ("oracle"; H still learns from the answers)
-    h_model: str = "cnn"  # H: the paper's CNN ("cnn") or a Bradley-Terry model linear in style
-    #                       descriptors ("descriptors", oracles.style.descriptors; ours)
+    h_model: str = "cnn"  # H: the paper's CNN ("cnn"), a Bradley-Terry model linear in style
+    #                       descriptors ("descriptors", oracles.style.descriptors; ours), or a
+    #                       factory from outside the package, MODULE:FACTORY or FILE.py:FACTORY
     progress: bool = True  # progress on stderr: bars on a terminal, timestamped lines elsewhere
     quiet: bool = False  # no progress at all (as progress = false)
     progress_every: int = 50  # iterations between a group's progress lines when stderr is not a terminal
@@ -75,8 +77,10 @@ class StudyConfig:
             raise ConfigError("arm_workers needs --writer arm (the workers are pybullet arms)")
         if self.reward not in REWARDS:
             raise ConfigError(f"reward must be one of {', '.join(REWARDS)}; got {self.reward!r}")
-        if self.h_model not in H_MODELS:
-            raise ConfigError(f"h_model must be one of {', '.join(H_MODELS)}; got {self.h_model!r}")
+        if is_plugin(self.h_model):
+            load_plugin(self.h_model, "preference model factory")
+        elif self.h_model not in H_MODELS:
+            raise ConfigError(f"h_model must be one of {', '.join(H_MODELS)} or MODULE:FACTORY; got {self.h_model!r}")
         if self.reward == "oracle" and self.human:
             raise ConfigError("reward 'oracle' rewards G with the oracle users' true utilities; "
                               f"a person ({self.human}) has none to read")

@@ -21,6 +21,7 @@ from hitl.progress import RECORD, CostBook, ProgressRecord, cost_key
 from hitl.runs import RunSpec
 from sim.config import ConfigError
 from sim.files import private_dir, write_atomic
+from sim.plugins import is_plugin, load_plugin
 from studies.ten_users.config import H_MODELS, StudyConfig
 from studies.ten_users.cost import peak_rss_bytes
 from studies.ten_users.plan import RESULT, GroupJob
@@ -48,9 +49,13 @@ def preference_model(h_model: str, ensemble: int) -> PreferenceModelFactory | No
     """The factory Algorithm 2 builds H with (``None``: the paper's CNN).  ``descriptors``: a
     Bradley-Terry model linear in ``[f, f^2]`` of the style descriptors ``f`` (z units of the
     numeral's MNIST digits), the realizable case where H reads what the oracles measure but
-    must learn from the answers which way and how much each user cares."""
+    must learn from the answers which way and how much each user cares.  ``MODULE:FACTORY`` (or
+    ``FILE.py:FACTORY``): a factory from outside the package, ``factory(seeds, specs) ->
+    PreferenceModel`` (``hitl.preference``), called as Algorithm 2 calls its own."""
     if h_model == "cnn":
         return None
+    if is_plugin(h_model):
+        return load_plugin(h_model, "preference model factory")
     if h_model != "descriptors":
         raise ConfigError(f"h_model must be one of {', '.join(H_MODELS)}; got {h_model!r}")
     from hitl.preference import DescriptorPreferenceLearner
