@@ -132,6 +132,8 @@ def _run(args) -> int:
         log.check_runs([spec.run])
         if args.replay:
             return _replay(Algorithm2, log, spec, cfg, out)
+        if log.count():  # a resumed session trains on no answer whose chain does not verify
+            log.verify()
         source = TerminalSource(spec.user, colour=args.color, scale=args.scale, save_dir=args.png_dir or out / "pairs")
         algo = Algorithm2([spec], {spec.user: source}, cfg, log=log, out_dir=out)
         done = log.count(spec.run)

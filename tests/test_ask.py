@@ -345,3 +345,25 @@ def test_a_failed_commit_ends_the_round_and_loses_nothing_committed(tmp_path):
         logged.answer_batch([_query(4, k) for k in range(2)])
     log.record = record
     assert log.count() == 1 and log.answers()[0].answer == Answer.LEFT
+
+
+def test_a_session_resumed_on_an_edited_log_is_refused_before_any_pair(first_session, tmp_path, capsys):
+    """The answers a person gave are trained on only while their chain verifies: a session whose
+    log had an answer flipped ends in one line naming the row, before the learner trains."""
+    import shutil
+    import sqlite3
+
+    from hitl.ask import main
+
+    tmp = first_session[0]
+    shutil.copy(tmp / "ada.sqlite", tmp_path / "ada.sqlite")
+    con = sqlite3.connect(tmp_path / "ada.sqlite")
+    con.execute("UPDATE answers SET answer = CASE answer WHEN 'left' THEN 'right' ELSE 'left' END, "
+                "mu = CASE answer WHEN 'left' THEN 0.0 ELSE 1.0 END WHERE id = (SELECT min(id) FROM answers)")
+    con.commit()
+    con.close()
+    with pytest.raises(SystemExit) as exc:
+        main(_args(tmp_path))
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and "ada.sqlite: row " in err and "edited after it was written" in err, err
+    assert not (tmp_path / "ada" / "checkpoint.pt").exists()

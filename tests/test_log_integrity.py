@@ -321,3 +321,30 @@ def test_ask_replay_always_retrains_and_verifies_whatever_its_folder_holds(tmp_p
     for part in ("G", "D"):
         for k, v in getattr(live, part).state_dict().items():
             assert torch.equal(v, again[part][k]), (part, k)
+
+
+def test_a_resumed_study_verifies_its_log_before_any_work(tmp_path, capsys):
+    """A study folder whose log had its last answer flipped, or a row deleted, is refused on
+    resume in one line naming the row, before any work: no file of the folder changes."""
+    from studies.ten_users.cli import main as study
+
+    argv = ["--users", "Ada", "--numerals", "1", "--seeds", "0", "--samples", "16", "--efficiency-users", "0",
+            "--permutations", "10", "--progress", "false", "--workers", "1", "--groups", "1", "--hitl-T", "12",
+            "--hitl-H", "5", "--hitl-S", "2", "--hitl-K", "4", "--hitl-N", "16", "--out"]
+    study([*argv, str(tmp_path / "s")])
+    capsys.readouterr()
+    flip = ("UPDATE answers SET answer = CASE answer WHEN 'left' THEN 'right' ELSE 'left' END, "
+            "mu = CASE answer WHEN 'left' THEN 0.0 ELSE 1.0 END WHERE id = (SELECT max(id) FROM answers)")
+    for name, sql, says in (("flipped", flip, "edited after it was written"),
+                            ("deleted", "DELETE FROM answers WHERE id = 3", "row 4 ")):
+        edited = tmp_path / name
+        shutil.copytree(tmp_path / "s", edited)
+        _sql(edited / "comparisons.sqlite", sql)
+        files = {p: p.stat().st_mtime_ns for p in edited.rglob("*")
+                 if p.is_file() and "comparisons" not in p.name and p.name != ".lock"}  # the lock names its holder
+        with pytest.raises(SystemExit) as exc:
+            study([*argv, str(edited)])
+        err = capsys.readouterr().err
+        assert exc.value.code == 2 and len(err.strip().splitlines()) == 1, err
+        assert says in err and "comparisons.sqlite: row " in err, err
+        assert {p: p.stat().st_mtime_ns for p in files if p.exists()} == files

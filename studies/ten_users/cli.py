@@ -74,7 +74,7 @@ def check_study(study: StudyConfig, cfg: HitlConfig, users) -> None:
                               f"compares equal counts: samples must be <= {have}")
     if study.efficiency_users and study.efficiency_numerals and study.samples // 2 < cfg.N:
         raise ConfigError(f"--samples {study.samples}: the query-efficiency experiment shows N={cfg.N} images drawn "
-                          f"from half the samples: samples must be >= {2 * cfg.N} (or --efficiency_users 0)")
+                          f"from half the samples: samples must be >= {2 * cfg.N} (or --efficiency-users 0)")
     if study.ray:
         from hitl.distributed import check_address, require_ray
 
@@ -126,6 +126,8 @@ def run_study(study: StudyConfig, base: HitlConfig | None = None) -> dict:
         settings = log_settings(identity, study)
         with ComparisonLog(out / LOG, settings=settings) as log:
             log.claim_for_study()  # a log of another study is refused before anything is written
+            if log.count():  # a resumed study trains on no answer whose chain does not verify
+                log.verify()
         write_atomic(ident_path, json.dumps(identity, indent=1).encode())
         runs = plan_runs(study, [u.name for u in users])
         # progress on stderr (bars on a terminal, timestamped lines elsewhere, none with --quiet):
