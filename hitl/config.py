@@ -43,6 +43,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from sim.config import ConfigError
+from sim.seeding import seed_error
 from sim.trajectory import XY_MAX
 
 
@@ -102,6 +103,9 @@ class HitlConfig:
         from hitl.selection import check_selection
 
         check_selection(self.selection)  # by name, or a rule that imports
+        why = seed_error(self.seed, "seed")
+        if why:
+            raise ConfigError(why)
         for name in ("T", "S", "K", "N", "N_p", "z_dim", "d_steps", "h_steps", "h_batch", "ensemble",
                      "checkpoint_every"):
             if getattr(self, name) < 1:

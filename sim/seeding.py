@@ -12,6 +12,16 @@ import zlib
 import numpy as np
 
 
+SEED_MAX = 2**63 - 1  # a seed is an integer in [0, SEED_MAX]
+
+
+def seed_error(value, what: str) -> str | None:
+    """Why ``value`` is not a seed (None: it is), naming ``what``."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not 0 <= value <= SEED_MAX:
+        return f"{what} must be an integer in [0, 2**63 - 1]; got {value!r}"
+    return None
+
+
 def stream_seed(*parts) -> int:
     """A stable 63-bit seed from any parts (their ``str``), e.g. ``stream_seed(seed, run, i, "pairs")``."""
     h = 0

@@ -223,3 +223,29 @@ def test_the_panel_command_takes_the_same_error_path(tmp_path, capsys):
     bad.write_text(json.dumps({"users": [{"name": "Zoe", "description": "z", "axes": {"slant": {"target": "up"}}}]}))
     line = refused(panel_main, [str(bad)], capsys, "python -m oracles.panel")
     assert "users[0] ('Zoe').axes.slant.target: expected a number, got 'up'" in line
+
+
+@pytest.mark.parametrize("argv, says", [
+    (["--seed", "-1"], "seed must be an integer in [0, 2**63 - 1]; got -1"),
+    (["--seeds", "-1"], "seeds must be an integer in [0, 2**63 - 1]; got -1"),
+    (["--seeds", "0,99999999999999999999999"], "seeds must be an integer in [0, 2**63 - 1]"),
+    (["--hitl-seed", "-3"], "seed must be an integer in [0, 2**63 - 1]; got -3"),
+])
+def test_a_seed_out_of_range_is_refused_before_any_work(argv, says, capsys, tmp_path):
+    study_refuses(argv, capsys, tmp_path, says)
+
+
+def test_an_empty_out_is_refused_rather_than_writing_into_the_current_folder(capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    line = refused(study, [*TINY, "--out", ""], capsys, "python -m studies.ten_users")
+    assert "out must name the study's folder" in line and list(tmp_path.iterdir()) == []
+
+
+def test_a_strokes_studys_seeds_are_checked_before_any_work(capsys):
+    from studies.strokes.gan import main as gan
+
+    for option in ("--seed", "--data-seed", "--judge-seed"):
+        with pytest.raises(SystemExit) as exc:
+            gan([option, "-1"])
+        err = capsys.readouterr().err
+        assert exc.value.code == 2 and "must be an integer in [0, 2**63 - 1]; got -1" in err, err

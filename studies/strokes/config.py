@@ -13,6 +13,7 @@ from typing import ClassVar
 
 from hitl.strokes.adversarial import BASELINES, IMITATION_SCHEDULES, AdversarialHyper
 from sim.config import ConfigError, load_file, resolve
+from sim.seeding import seed_error
 from sim.strokes.types import STROKE_NAMES, StrokeTypeError, resolve_types, stroke_type
 from sim.writers import WRITERS
 from studies.strokes.bench import SELECTION_REFERENCES
@@ -91,6 +92,10 @@ class StrokeStudyConfig:
                              "kl_to_start": 0.0}
 
     def __post_init__(self):
+        for what in ("seed", "data_seed", "judge_seed"):
+            why = seed_error(getattr(self, what), what)
+            if why:
+                raise ConfigError(why)
         if self.paper:
             for k, v in self.PAPER.items():
                 setattr(self, k, v)

@@ -9,6 +9,7 @@ from hitl.curves import check_logger
 from hitl.feedback import check_user_name
 from sim.config import ConfigError
 from sim.plugins import is_plugin, load_plugin
+from sim.seeding import seed_error
 from sim.writers import WRITERS
 
 H_MODELS = ("cnn", "descriptors")
@@ -95,8 +96,14 @@ class StudyConfig:
             raise ConfigError(f"progress_every and log_every must be >= 1; got {self.progress_every}, "
                               f"{self.log_every}")
         check_logger(self.logger)
+        if not self.out.strip():
+            raise ConfigError("out must name the study's folder; got an empty one (the study would write into the "
+                              "current folder)")
+        for what, value in (("seed", self.seed), *(("seeds", s) for s in self.seed_list())):
+            why = seed_error(value, what)
+            if why:
+                raise ConfigError(why)
         self.numeral_list()
-        self.seed_list()
         self.user_list()
         self.human_list()
 
