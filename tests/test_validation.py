@@ -249,3 +249,24 @@ def test_a_strokes_studys_seeds_are_checked_before_any_work(capsys):
             gan([option, "-1"])
         err = capsys.readouterr().err
         assert exc.value.code == 2 and "must be an integer in [0, 2**63 - 1]; got -1" in err, err
+
+
+@pytest.mark.parametrize("damage", ["not a zip", "wrong shape", "no result.json"])
+def test_a_damaged_group_result_is_one_line_naming_the_file(damage, capsys, tmp_path):
+    """A trained group's files that are not what it wrote (a truncated copy, another study's
+    array, a missing record) are refused in one line that names the file and the fix."""
+    import numpy as np
+
+    out = tmp_path / "out"
+    study([*TINY, "--out", str(out)])
+    capsys.readouterr()
+    group = next((out / "work").glob("group*"))
+    if damage == "not a zip":
+        (group / "result.npz").write_bytes(b"PK\x03\x04 truncated")
+    elif damage == "wrong shape":
+        np.savez_compressed(group / "result.npz", images=np.zeros((5, 3, 28, 28), np.uint8))
+    else:
+        (group / "result.json").unlink()
+        (group / "result.json").write_text("{")
+    line = refused(study, [*TINY, "--out", str(out)], capsys, "python -m studies.ten_users")
+    assert str(group) in line and "to train the group again" in line, line

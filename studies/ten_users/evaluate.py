@@ -3,6 +3,7 @@ from it (:func:`evaluate` -> :class:`Evaluation`), plus the query-efficiency exp
 from __future__ import annotations
 
 import json
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -10,6 +11,7 @@ import numpy as np
 
 from hitl.config import HitlConfig
 from hitl.runs import NOPREF, RunSpec, run_name
+from sim.errors import UserError
 from sim.progress import NoPhase, Phase
 from studies.ten_users.config import StudyConfig
 from studies.ten_users.plan import RESULT
@@ -27,12 +29,31 @@ def empty_meta() -> dict:
             "seconds": [], "cpu_seconds": [], "group_cpu_seconds": [], "peak_rss_bytes": []}
 
 
+def _group_result(d: Path) -> tuple[dict, np.ndarray]:
+    """A trained group's ``result.json`` and its final writing ``[runs, n, 28, 28]`` in [0, 1],
+    or a :class:`UserError` naming the file that is not what the group wrote."""
+    fix = f"remove {d / RESULT} and {d / 'result.npz'} to train the group again"
+    try:
+        info = json.loads((d / RESULT).read_text())
+        runs = info["runs"]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise UserError(f"{d / RESULT}: not a trained group's result ({type(exc).__name__}); {fix}") from None
+    try:
+        with np.load(d / "result.npz") as z:
+            arr = z["images"]
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
+        raise UserError(f"{d / 'result.npz'}: not a trained group's writing ({type(exc).__name__}); {fix}") from None
+    if arr.dtype != np.uint8 or arr.ndim != 4 or arr.shape[0] != len(runs) or arr.shape[2:] != (28, 28):
+        raise UserError(f"{d / 'result.npz'}: holds images {arr.shape} of {arr.dtype}, not {len(runs)} runs' "
+                        f"28x28 writing; {fix}")
+    return info, arr.astype(np.float32) / 255
+
+
 def load_results(dirs: list[Path]) -> tuple[dict[str, np.ndarray], dict]:
     """Each run's final writing ``{run: [n, 1, 28, 28]}`` and the groups' metadata."""
     images, meta = {}, empty_meta()
     for d in dirs:
-        info = json.load(open(d / RESULT))
-        arr = np.load(d / "result.npz")["images"].astype(np.float32) / 255
+        info, arr = _group_result(Path(d))
         for r, name in enumerate(info["runs"]):
             images[name] = arr[r][:, None]
         meta["h_accuracy"].update(info["h_accuracy"])
