@@ -106,7 +106,7 @@ def main(argv=None) -> int:
     group = ap.add_argument_group("Algorithm 2 hyperparameters (HitlConfig; paper defaults)")
     add_dataclass_args(group, HitlConfig)
     args = ap.parse_args(argv)
-    with one_error_path(ap.prog, args.debug):
+    with one_error_path(ap.prog, args.debug, resumes=True):
         return _run(args)
 
 

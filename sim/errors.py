@@ -57,10 +57,25 @@ def message_of(exc: BaseException) -> str:
     return printable(describe_os_error(exc) if isinstance(exc, OSError) else str(exc))
 
 
+class Stopped(Exception):
+    """The command was asked to stop (SIGTERM), raised where its main thread stands."""
+
+
+def _stop(signum, frame):
+    raise Stopped()
+
+
 @contextmanager
-def one_error_path(prog: str, debug: bool = False):
+def one_error_path(prog: str, debug: bool = False, resumes: bool = False):
     """Run a command's body: a :class:`UserError` or :class:`OSError` ends it with exit status 2
-    and one line ``PROG: error: MESSAGE`` (re-raised as it is with ``debug``)."""
+    and one line ``PROG: error: MESSAGE`` (re-raised as it is with ``debug``).  SIGTERM (in the
+    main thread) ends it with status 143 and one line; what was committed before it is kept
+    (``resumes``: and the same command resumes from it)."""
+    import signal
+    import threading
+
+    main = threading.current_thread() is threading.main_thread()
+    before = signal.signal(signal.SIGTERM, _stop) if main else None
     try:
         yield
     except (UserError, OSError) as exc:
@@ -68,6 +83,13 @@ def one_error_path(prog: str, debug: bool = False):
             raise
         sys.stderr.write(f"{prog}: error: {message_of(exc)}\n")
         raise SystemExit(EXIT_USAGE) from None
+    except Stopped:
+        then = "; run the same command to resume" if resumes else ""
+        sys.stderr.write(f"{prog}: stopped by SIGTERM: everything saved before it is kept{then}\n")
+        raise SystemExit(128 + signal.SIGTERM) from None
+    finally:
+        if main:
+            signal.signal(signal.SIGTERM, before)
 
 
 class Parser(argparse.ArgumentParser):

@@ -194,3 +194,29 @@ def test_a_full_disk_is_one_line_leaves_no_temp_file_and_the_study_resumes(refer
     assert all(_answers(out)[k] == v for k, v in saved.items())
     assert _outcome(out) == reference[0]
     _no_orphans(tag)
+
+
+def test_sigterm_ends_a_study_in_one_line_and_the_same_command_resumes(reference, tmp_path):
+    """SIGTERM mid-session: exit status 143 and one line saying what is kept and how to go on;
+    every committed answer stays, no process outlives the study, and the same command then
+    finishes with the reference's findings."""
+    expected, _ = reference
+    out = tmp_path / "termed"
+    tag = uuid.uuid4().hex
+    proc, err = _start(out, tag)
+    while proc.poll() is None and len(_answers(out)) < ROUND:
+        time.sleep(0.02)
+    before = _answers(out)
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(WAIT) == 128 + signal.SIGTERM
+    lines = open(err).read().strip().splitlines()
+    assert lines[-1] == ("python -m studies.ten_users: stopped by SIGTERM: everything saved before it is kept; "
+                         "run the same command to resume"), lines[-3:]
+    assert not any("Traceback" in ln for ln in lines), lines
+    _no_orphans(tag)
+    assert all(_answers(out).get(k) == v for k, v in before.items())
+    proc, err = _start(out, uuid.uuid4().hex)
+    assert proc.wait(WAIT) == 0, open(err).read()[-3000:]
+    got = _outcome(out)
+    for part in ("answers", "findings", "tables", "writing"):
+        assert got[part] == expected[part], part

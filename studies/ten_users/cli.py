@@ -192,7 +192,7 @@ def main(argv=None):
     group = ap.add_argument_group("Algorithm 2 hyperparameters (HitlConfig)")
     add_dataclass_args(group, HitlConfig, prefix="hitl-")
     args = ap.parse_args(argv)
-    with one_error_path(ap.prog, args.debug):
+    with one_error_path(ap.prog, args.debug, resumes=True):
         study, base = parse_configs(args)
         t0 = time.time()
         f = run_study(study, base)
