@@ -199,6 +199,23 @@ def report(cfg: TransferConfig, fast: dict, arm: dict, g: dict, seconds: dict) -
     return "\n".join(lines)
 
 
+def results_study():
+    """The transfer study's page and block in ``results/`` (:mod:`studies.results`)."""
+    from studies.provenance import Study
+
+    def body(data):
+        r = data["findings"]
+        text = report(TransferConfig(**r["config"]), r["fast"], r["arm"], r["gap"], r["seconds"])
+        return text.split("\n", 2)[2]  # without its title: the page has its own
+
+    def blocks(data):
+        table = [ln for ln in body(data).splitlines() if ln.startswith("|")]
+        return {"summary": "\n".join(table)}
+
+    return Study("transfer", "Transfer: the study's final generators written by the dynamic arm", body, blocks,
+                 findings_file="transfer.json")
+
+
 def run_transfer(cfg: TransferConfig) -> dict:
     from studies.ten_users.evaluate import evaluate, load_results
 
@@ -235,12 +252,17 @@ def run_transfer(cfg: TransferConfig) -> dict:
 
 
 def main(argv=None):
+    from studies.provenance import Stopwatch, command_line, write_stamp
+
+    watch = Stopwatch()
     ap = Parser(prog="python -m studies.transfer", description=__doc__.split("\n\n")[0])
     add_dataclass_args(ap, TransferConfig)
     args = ap.parse_args(argv)
     with one_error_path(ap.prog, args.debug):
         cfg = resolve(TransferConfig, args)
         r = run_transfer(cfg)
+        write_stamp(Path(cfg.out) if cfg.out else Path(cfg.run) / "transfer", watch,
+                    command_line("python -m studies.transfer", argv))
     g = r["gap"]
     print(f"report: {Path(cfg.out) if cfg.out else Path(cfg.run) / 'transfer'}/transfer.md")
     print(f"divergence ratio fast {r['fast']['divergence_ratio']:.3f}, arm {r['arm']['divergence_ratio']:.3f} "

@@ -15,16 +15,16 @@ other processes sharing the machine do not count), one torch thread (as the stud
 """
 from __future__ import annotations
 
-import argparse
 import csv
 import json
 import math
 import os
-import platform
 import time
 from dataclasses import asdict
 from pathlib import Path
 
+from sim.errors import Parser
+from sim.machine import cpu_model
 from studies.bench.floor import ZERO, Floor, peak_rate
 from studies.bench.timing import (PARTS, fit_seconds, iteration_floors, round_floors, schedule, stack_seconds,
                                   time_evaluation, time_stack)
@@ -53,16 +53,6 @@ def writer_rate(writer, batch: int, seconds: float = 1.0) -> float:
         writer.write(xi)
         spent, n = spent + time.process_time() - t, n + 1
     return batch * n / spent
-
-
-def _cpu_name() -> str:
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def part_rows(label: str, stack: dict, cfg, peak: float) -> list[dict]:
@@ -107,7 +97,8 @@ def part_rows(label: str, stack: dict, cfg, peak: float) -> list[dict]:
     else:
         total_floor = total_floor + sum(iteration_floors(cfg, R, P, True, peak).values(), ZERO) * n["rounds"]
     secs = stack_seconds(stack, cfg)
-    row(f"training: {cfg.T} iterations (without the final sampling)", secs["before_h"] + secs["after_h"] + secs["rounds"],
+    row(f"training: {cfg.T} iterations (without the final sampling)",
+        secs["before_h"] + secs["after_h"] + secs["rounds"],
         total_floor)
     return rows
 
@@ -132,7 +123,7 @@ def run_bench(out: Path, stack: int = 0, seconds: float = 1.0, regular: int = 5,
     runs = plan_runs(study, [u.name for u in panel])
     groups = split_groups(runs, study.groups)
     group = groups[0] if stack <= 0 else groups[0][:stack]
-    r = {"cpu": _cpu_name(), "cores": os.cpu_count(), "torch_threads": torch.get_num_threads(),
+    r = {"cpu": cpu_model(), "cores": os.cpu_count(), "torch_threads": torch.get_num_threads(),
          "load_start": os.getloadavg(), "hitl": asdict(cfg), "study_runs": len(runs),
          "groups": [len(g) for g in groups], "workers": study.workers}
     r["peak_flops"] = peak_rate()
@@ -213,14 +204,17 @@ def markdown(r: dict, cfg, scale: float) -> str:
         "entropy, optimiser steps, oracles, the log and the framework are all above them.", "",
         markdown_table(["stack", "part", "CPU ms", "MFLOP", "peak floor ms", "size floor ms", "x peak", "x size"],
                        [[x["stack"], x["part"], _ms(x["measured_ms"]), f"{x['flops_M']:,.0f}",
-                         _ms(x["peak_floor_ms"]) if x["peak_floor_ms"] else "", _ms(x["size_floor_ms"]) if x["size_floor_ms"] else "",
-                         f"{x['vs_peak']:.1f}" if x["peak_floor_ms"] else "", f"{x['vs_size']:.1f}" if x["size_floor_ms"] else ""]
+                         _ms(x["peak_floor_ms"]) if x["peak_floor_ms"] else "",
+                         _ms(x["size_floor_ms"]) if x["size_floor_ms"] else "",
+                         f"{x['vs_peak']:.1f}" if x["peak_floor_ms"] else "",
+                         f"{x['vs_size']:.1f}" if x["size_floor_ms"] else ""]
                         for x in r["rows"]]), "",
         f"Preference rounds: H's training is timed at the answer counts of rounds 1, 3, 10 and 29 ({cfg.K} answers "
         "per round, every pair answered: an upper bound) and interpolated between them. Collection's floor is G's "
         "forward alone: the writer and W(.) are the rest of it (see Writers).", "",
         "## The full study, projected (idle machine)", "",
-        f"{r['study_runs']} runs in {len(r['groups'])} groups of {r['groups'][0]} on {r['workers']} worker processes:", "",
+        f"{r['study_runs']} runs in {len(r['groups'])} groups of {r['groups'][0]} on {r['workers']} worker "
+        "processes:", "",
         "- one group: " + ", ".join(f"{k.replace('_', ' ')} {v:.0f} s" for k, v in r["group_s"].items())
         + f" = **{sum(r['group_s'].values()) / 60:.1f} CPU min**"
         + (f" (timed on {st['runs']} runs, scaled by {scale:.2f})" if scale != 1 else ""),
@@ -229,8 +223,8 @@ def markdown(r: dict, cfg, scale: float) -> str:
         ev = r["evaluation"]
         lines.append(f"- evaluation {ev['evaluation_s']:.0f} s and report {ev['report_s']:.0f} s (one process, "
                      "timed on writing of the study's size)")
-    lines += [f"- **projected wall time: {r['projected_s'] / 60:.1f} min** (training {r['training_projected_s'] / 60:.1f} "
-              "min, the groups side by side on idle cores)"]
+    lines += [f"- **projected wall time: {r['projected_s'] / 60:.1f} min** (training "
+              f"{r['training_projected_s'] / 60:.1f} min, the groups side by side on idle cores)"]
     if "terminal_wait_s" in r:
         lines += ["", f"One run alone (a person at the terminal): the longest wait between two pairs, after the last "
                   f"round's training, is {r['terminal_wait_s']:.2f} CPU s (H's training at "
@@ -238,8 +232,34 @@ def markdown(r: dict, cfg, scale: float) -> str:
     return "\n".join(lines) + "\n"
 
 
+def results_study():
+    """The speed report's page and block in ``results/`` (:mod:`studies.results`)."""
+    from hitl.config import HitlConfig
+    from studies.report import markdown_table
+    from studies.provenance import Study
+
+    def body(data):
+        r = data["findings"]
+        text = markdown(r, HitlConfig(**r["hitl"]), r["groups"][0] / r["stack"]["runs"])
+        return text.split("\n", 2)[2]
+
+    def blocks(data):
+        r = data["findings"]
+        rows = [[x["stack"], f"{x['measured_ms'] / 1e3:,.0f}", f"{x['vs_peak']:.1f}", f"{x['vs_size']:.1f}"]
+                for x in r["rows"] if x["part"].startswith("training")]
+        return {"summary": "\n\n".join([
+            markdown_table(["writer", "numerals per CPU second"], [[k, f"{v:,.0f}"] for k, v in r["writers"].items()]),
+            markdown_table(["training", "CPU s", "x peak floor", "x size floor"], rows),
+            f"Projected wall time of the default study on an idle machine: {r['projected_s'] / 60:.1f} min."])}
+
+    return Study("speed", "Speed report", body, blocks, findings_file="speed_report.json")
+
+
 def main(argv=None):
-    ap = argparse.ArgumentParser(prog="python -m studies.bench", description=__doc__.split("\n\n")[0])
+    from studies.provenance import Stopwatch, command_line, write_stamp
+
+    watch = Stopwatch()
+    ap = Parser(prog="python -m studies.bench", description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", default="runs/bench", help="folder of speed_report.md/.csv/.json (default runs/bench)")
     ap.add_argument("--stack", type=int, default=0, help="runs in the timed stack (default 0: the study's first group)")
     ap.add_argument("--seconds", type=float, default=1.0, help="CPU seconds spent on each throughput figure")
@@ -256,6 +276,7 @@ def main(argv=None):
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     r = run_bench(Path(args.out), args.stack, args.seconds, args.iterations, args.rounds,
                   not args.no_evaluation, not args.no_arm)
+    write_stamp(Path(args.out), watch, command_line("python -m studies.bench", argv))
     total = [x for x in r["rows"] if x["part"].startswith("training")]
     print(f"report: {Path(args.out) / 'speed_report.md'}")
     for x in total:

@@ -5,7 +5,7 @@
   empty strokes, variety, thickness, writing direction), FID at the start (untrained, or cloned
   from the demonstrations with ``imitation``) and at the last epoch,
   D's outputs;
-* :func:`goals` and :func:`selection_table`: issue 20's goals per type, and what model
+* :func:`goals` and :func:`selection_table`: the goals per type, and what model
   selection gains over the last epoch's generator;
 * :func:`write_tables`: ``summary.csv``, ``checkpoints.csv``, ``history.csv``;
 * :func:`save_common_figures`: ``stages.png``, ``discriminator.png``, ``final_samples.png``,
@@ -27,37 +27,42 @@ from studies.strokes.config import per_type_exceptions
 KVG_CREDIT = ("Real strokes: KanjiVG (https://kanjivg.tagaini.net), (c) Ulrich Apel, "
               "CC BY-SA 3.0, from the `kanjivg` package.")
 STAGES = ("early", "middle", "final")
-# issue 20's goals: FID at most 3x the floor, variety and thickness variation at least 0.7 of the
+# the goals: FID at most 3x the floor, variety and thickness variation at least 0.7 of the
 # real strokes' (ours: the issue asks for thickness "that varies along a stroke where the real ones
 # do", which we read as 0.7 of the real variation, profile correlation at least 0.5), direction 0.9
 GOALS = {"fid_over_floor": 3.0, "variety": 0.7, "thickness_ratio": 0.7, "thickness_r": 0.5, "direction": 0.9}
 
 COLUMNS = (
     "Every score is of the *kept* generator (`chosen_epoch`, `chosen_generator`: G or its moving average "
-    "EMA, `chosen_temperature`: the sampling temperature it writes at, 1 as trained), chosen by the lowest "
-    "FID against the real strokes `select_reference` names (`validation`: the validation split's; `train+validation`: "
-    "the training and validation strokes together; never the held-out ones) among the candidates (checkpoint, "
-    "generator, temperature) whose selection strokes are at least `select_variety` as varied as those real ones (the lowest of all when "
-    "none is; the last epoch's at temperature 1 with `select = final`); the held-out real strokes below decide nothing.  `fid`: FID of `n_eval` written "
-    "against as many held-out real strokes of the type in the judge's feature space (lower is better; "
-    "`fid_start`, before the first adversarial step (untrained, or after behaviour cloning with `imitation` > 0, whose loss over its first and last tenth of steps is `imitation_loss_first` / `imitation_loss_last`), and `fid_last_epoch` beside it); `fid_real_vs_real`: real against real, the floor (the mean FID of " f"{FLOOR_DRAWS} fixed sets of as many training strokes against the same held-out ones; one set's is a noisy estimate); "
-    "`fid_over_floor` their ratio; `fid_mean_of_draws`: the mean FID of `kept_draws` sets of `n_eval` strokes the "
-    "kept generator writes after training (the first set is `fid`'s own), `mean_over_floor` over the floor and "
-    "`draws_min_over_floor` / `draws_max_over_floor` the range of the sets' (one set's FID is as noisy as one "
-    "set's floor); `fid_rewritten`: training real strokes rewritten through the learner's "
-    "own actions (resampled at its points by equal arc length, moved to what it can write) against the same "
-    "held-out strokes (the mean over the floor's sets): what copying real strokes through those actions scores (`rewritten_over_floor` over "
-    "the real floor; a learner that places its points better, e.g. on a stroke's corners, can go below it).  "
-    "`accuracy`: fraction the judge classifies as their type; `empty`: "
-    "fraction with no ink.  `variety`: mean pairwise distance of the written strokes in the judge's "
-    "feature space over that of as many held-out real strokes (real strokes ~1, one stroke for every "
-    "noise 0); `distinct_of_64`: pixel-distinct images among 64 (paper 001's claim).  `thickness_ratio`: "
-    "how much the brush width varies along a stroke (mean coefficient of variation of the footprint "
-    "radius along the pen-down path) over the real strokes'; `thickness_r`: correlation of the mean "
-    "width profile along the stroke with the real strokes' (1: thick and thin in the same places).  "
-    "`direction`: fraction written in KanjiVG's point order (nearer its five nearest human strokes of the "
-    "type forwards than reversed; real strokes 1.0, reversed 0.0).  `d_written_final`/`d_real_final`: D's mean output over "
-    "the last 5% of epochs.")
+    "EMA, `chosen_temperature`: the sampling temperature it writes at, 1 as trained), chosen by the "
+    "lowest FID against the real strokes `select_reference` names (`validation`: the validation split's; "
+    "`train+validation`: the training and validation strokes together; never the held-out ones) among the"
+    " candidates (checkpoint, generator, temperature) whose selection strokes are at least "
+    "`select_variety` as varied as those real ones (the lowest of all when none is; the last epoch's at "
+    "temperature 1 with `select = final`); the held-out real strokes below decide nothing.  `fid`: FID of"
+    " `n_eval` written against as many held-out real strokes of the type in the judge's feature space "
+    "(lower is better; `fid_start`, before the first adversarial step (untrained, or after behaviour "
+    "cloning with `imitation` > 0, whose loss over its first and last tenth of steps is "
+    "`imitation_loss_first` / `imitation_loss_last`), and `fid_last_epoch` beside it); "
+    f"`fid_real_vs_real`: real against real, the floor (the mean FID of {FLOOR_DRAWS} fixed sets of as many "
+    "training strokes against the same held-out ones; one set's is a noisy estimate); `fid_over_floor` "
+    "their ratio; `fid_mean_of_draws`: the mean FID of `kept_draws` sets of `n_eval` strokes the kept "
+    "generator writes after training (the first set is `fid`'s own), `mean_over_floor` over the floor and"
+    " `draws_min_over_floor` / `draws_max_over_floor` the range of the sets' (one set's FID is as noisy "
+    "as one set's floor); `fid_rewritten`: training real strokes rewritten through the learner's own "
+    "actions (resampled at its points by equal arc length, moved to what it can write) against the same "
+    "held-out strokes (the mean over the floor's sets): what copying real strokes through those actions "
+    "scores (`rewritten_over_floor` over the real floor; a learner that places its points better, e.g. on"
+    " a stroke's corners, can go below it).  `accuracy`: fraction the judge classifies as their type; "
+    "`empty`: fraction with no ink.  `variety`: mean pairwise distance of the written strokes in the "
+    "judge's feature space over that of as many held-out real strokes (real strokes ~1, one stroke for "
+    "every noise 0); `distinct_of_64`: pixel-distinct images among 64 (paper 001's claim).  "
+    "`thickness_ratio`: how much the brush width varies along a stroke (mean coefficient of variation of "
+    "the footprint radius along the pen-down path) over the real strokes'; `thickness_r`: correlation of "
+    "the mean width profile along the stroke with the real strokes' (1: thick and thin in the same "
+    "places).  `direction`: fraction written in KanjiVG's point order (nearer its five nearest human "
+    "strokes of the type forwards than reversed; real strokes 1.0, reversed 0.0).  "
+    "`d_written_final`/`d_real_final`: D's mean output over the last 5% of epochs.")
 
 
 def cloning_exceptions(cfg) -> str:
@@ -74,7 +79,8 @@ def lever_line(cfg) -> str:
             f"{cfg.diversity:g}, start reward {cfg.direction:g}, EMA decay {cfg.ema:g}; behaviour cloning "
             f"{cfg.imitation} steps{cloning_exceptions(cfg)} ({search}, learning rate {cfg.imitation_lr:g} "
             f"{cfg.imitation_schedule}, weight in every g-step {cfg.imitation_weight:g}), "
-            f"D pre-trained {cfg.d_pretrain} d-steps, KL to the cloned G {cfg.kl_to_start:g}; baseline `{cfg.baseline}`; "
+            f"D pre-trained {cfg.d_pretrain} d-steps, KL to the cloned G {cfg.kl_to_start:g}; "
+            f"baseline `{cfg.baseline}`; "
             f"kept generator: `select = {cfg.select}` (`select_reference = {cfg.select_reference}`, `val_strokes = "
             f"{cfg.val_strokes}`, `select_variety = {cfg.select_variety:g}`, `val_draws = {cfg.val_draws}`, sampling "
             f"temperatures {', '.join(f'{t:g}' for t in cfg.temperature_list)}).")
@@ -352,7 +358,7 @@ def mean_accuracy(summary: list[dict]) -> float:
 
 def findings(cfg, bench: StrokeBench, summary: list[dict], results: list[dict], wall: float, cpu: float,
              direction_goal: bool) -> dict:
-    """What ``findings.json`` holds: the summary, issue 20's goals per type, what selection gains
+    """What ``findings.json`` holds: the summary, the goals per type, what selection gains
     (:func:`selection_table`), the mean accuracy, the judge's accuracy on real strokes, the wall
     and CPU time and the settings."""
     return {"summary": summary, "goals": goals(summary, direction_goal), "selection": selection_table(results),
@@ -364,7 +370,7 @@ def write_report(out: Path, found: dict, head: list[str], closing: str, figures:
     """``report.md`` (``head``, the summary table, ``closing``, the ``figures`` by file stem,
     ``notes``, KanjiVG's credit) and ``findings.json``; returns ``found``."""
     lines = head + [summary_markdown(found["summary"]), "", closing, "",
-                    "Issue 20's goals per type (measured above):", "",
+                    "The goals per type (measured above):", "",
                     goals_markdown(found["summary"], found["goals"]), "",
                     "What model selection gains: held-out FID of G (and of its moving average, EMA) sampled as "
                     "trained (temperature 1) at the last epoch and at the checkpoint of lowest validation FID (its "
@@ -378,3 +384,52 @@ def write_report(out: Path, found: dict, head: list[str], closing: str, figures:
     (out / "report.md").write_text("\n".join(lines))
     dump_json(out / "findings.json", found)
     return found
+
+
+# the per-type columns the results page and the README's block show (the full summary is in findings.json)
+RESULT_COLUMNS = (("stroke_type", "type"), ("fid", "FID"), ("fid_real_vs_real", "floor"),
+                  ("fid_over_floor", "FID / floor"), ("mean_over_floor", "mean of sets / floor"),
+                  ("draws_min_over_floor", "sets' min"), ("draws_max_over_floor", "sets' max"),
+                  ("rewritten_over_floor", "copy / floor"), ("accuracy", "judge reads its type"),
+                  ("variety", "variety"), ("direction", "KanjiVG's order"))
+
+
+def results_table(summary: list[dict]) -> str:
+    cols = [(k, h) for k, h in RESULT_COLUMNS if any(k in s for s in summary)]
+    return markdown_table([h for _, h in cols], [[s.get(k, float("nan")) for k, _ in cols] for s in summary])
+
+
+def geometric_mean_line(summary: list[dict]) -> str:
+    parts = []
+    for key, what in (("fid_over_floor", "one set"), ("mean_over_floor", "the mean of sets")):
+        vals = [s[key] for s in summary if key in s]
+        if vals:
+            within = sum(v <= GOALS["fid_over_floor"] for v in vals)
+            parts.append(f"on {what}: geometric mean of FID over the floor {float(np.exp(np.mean(np.log(vals)))):.2f}, "
+                         f"within {GOALS['fid_over_floor']:g}x for {within} of {len(vals)} types")
+    return "Kept generators, " + "; ".join(parts) + "."
+
+
+def results_study(name: str, title: str):
+    """A strokes study's page and block in ``results/`` (:mod:`studies.results`)."""
+    from studies.provenance import Study
+
+    def page(data):
+        f = data["findings"]
+        cfg = f.get("config", {})
+        return "\n\n".join([
+            f"Seed {cfg.get('seed', '?')}, stroke types {', '.join(s['stroke_type'] for s in f['summary'])}. "
+            "Every score is of the generator model selection kept on the validation split; FID is against the "
+            "held-out real strokes, over the real-against-real floor (docs/strokes.md says what each column "
+            "measures).",
+            "## Per type", results_table(f["summary"]), geometric_mean_line(f["summary"]),
+            "## The goals per type", goals_markdown(f["summary"], f["goals"]),
+            "## What model selection gains",
+            markdown_table(list(f["selection"][0]), [list(r.values()) for r in f["selection"]], digits=1),
+            f"Mean judge accuracy of the kept strokes {f['mean_accuracy']:.3f}. {KVG_CREDIT}"]) + "\n"
+
+    def blocks(data):
+        f = data["findings"]
+        return {"summary": results_table(f["summary"]) + "\n\n" + geometric_mean_line(f["summary"])}
+
+    return Study(name, title, page, blocks, figure="final_samples.png")

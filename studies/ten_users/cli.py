@@ -185,17 +185,20 @@ def parse_configs(args) -> tuple[StudyConfig, HitlConfig]:
 
 def main(argv=None):
     from studies import ten_users
+    from studies.provenance import Stopwatch, command_line, write_stamp
 
-    ap = Parser(prog="python -m studies.ten_users", description=ten_users.__doc__.split("\n\n")[0])
+    watch = Stopwatch()
+    ap = Parser(prog="python -m studies.ten_users", description=ten_users.__doc__.split("\n\n")[0],
+                usage="%(prog)s [options]")
     ap.add_argument("--config", help="TOML/JSON file with [study] and [hitl] tables")
-    add_dataclass_args(ap, StudyConfig)
-    group = ap.add_argument_group("Algorithm 2 hyperparameters (HitlConfig)")
-    add_dataclass_args(group, HitlConfig, prefix="hitl-")
+    add_dataclass_args(ap, StudyConfig, title="study")
+    add_dataclass_args(ap, HitlConfig, prefix="hitl-", title="learner: Algorithm 2's hyperparameters (HitlConfig)")
     args = ap.parse_args(argv)
     with one_error_path(ap.prog, args.debug, resumes=True):
         study, base = parse_configs(args)
         t0 = time.time()
         f = run_study(study, base)
+        write_stamp(Path(study.out), watch, command_line("python -m studies.ten_users", argv))
     print(f"report: {Path(study.out) / 'report.md'}  ({time.time() - t0:.0f} s)")
     print(f"without-preference smallest FID: {f['nopref_smallest_fid_numerals']}/{f['numerals']}; "
           f"inter/intra-user FID {f['inter_user_fid']:.2f}/{f['intra_user_fid']:.2f}; "

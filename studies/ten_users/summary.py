@@ -1,10 +1,8 @@
-"""The README's tables of the ten-user study, generated from a run's ``findings.json`` (and its
-``divergence_by_numeral.csv`` beside it), so that no figure in the README is typed by hand:
+"""The ten-user study's findings in words and tables: the claims of paper 000 against what a run
+measured, H's agreement, the rulers, the cost, per-user and Table 3 tables.  They make the study's
+page in ``results/`` and the README's headline (``studies.results``), and print for any run:
 
-    python -m studies.ten_users.readme runs/ten_users            # or .../findings.json
-
-prints the claims table of "What the default study found", the line on H's held-out accuracy,
-and the run's cost (CPU seconds by part, peak memory, disk, wall time).
+    python -m studies.ten_users.summary runs/ten_users            # or .../findings.json
 """
 from __future__ import annotations
 
@@ -21,6 +19,15 @@ from studies.ten_users.cost import GROUPS_BESIDES, human_bytes, named_parts, tra
 NOPREF = "nopref"
 
 
+def divergence_rows(run: Path) -> list[list[str]]:
+    """A study folder's per-numeral divergence rows (``[]`` where the CSV is missing)."""
+    by_numeral = Path(run) / "divergence_by_numeral.csv"
+    if not by_numeral.exists():
+        return []
+    with open(by_numeral, newline="") as fh:
+        return list(csv.reader(fh))[1:]
+
+
 def load(path: str | Path) -> tuple[dict, list[list[str]]]:
     """A run's findings and its per-numeral divergence rows (``[]`` where the CSV is missing)."""
     p = Path(path)
@@ -34,12 +41,7 @@ def load(path: str | Path) -> tuple[dict, list[list[str]]]:
     for key in ("table3", "win_rate_vs_nopref", "inter_user_fid", "survey"):
         if key not in findings:
             raise UserError(f"{p}: not a ten-user study's findings (no {key!r})")
-    rows = []
-    by_numeral = p.parent / "divergence_by_numeral.csv"
-    if by_numeral.exists():
-        with open(by_numeral, newline="") as fh:
-            rows = list(csv.reader(fh))[1:]
-    return findings, rows
+    return findings, divergence_rows(p.parent)
 
 
 def _fid(v: float) -> str:
@@ -92,7 +94,8 @@ def claims_table(f: dict, by_numeral: list[list[str]]) -> str:
     if eff:
         a, r_ = eff["active"][-1], eff["random"][-1]
         rows.append(f"| active against random pair selection | H's held-out accuracy after {eff['answers'][-1]} "
-                    f"answers {a:.2f} against {r_:.2f} | {'a' if a > r_ else 'no'} gain in this draw |")
+                    f"answers {a:.2f} (active) against {r_:.2f} (random), one draw | undecided: one draw has no "
+                    "interval |")
     return "\n".join(rows)
 
 
@@ -117,9 +120,9 @@ def h_accuracy_line(f: dict) -> str:
 
 
 def rulers_line(f: dict) -> str:
-    """Issue 16's rulers: readability by the independent reader and variety against the D-only run."""
+    """The rulers: readability by the independent reader and variety against the D-only run."""
     if "readability" not in f:
-        return "Readability and variety: not in these findings (measured since issue 16's rulers landed)."
+        return "Readability and variety: not in these findings (measured since the rulers were added)."
     read = {u: v for u, v in f["readability"].items() if u != NOPREF}
     var = {u: v for u, v in f["variety_vs_nopref"].items() if u != NOPREF}
     lo, hi = min(read, key=read.get), max(read, key=read.get)
@@ -134,7 +137,8 @@ def rulers_line(f: dict) -> str:
             f"{var[vhi]:.2f} ({vlo} {var[vlo]:.2f}, {vhi} {var[vhi]:.2f}), worst run {worst[0]:.2f} ({worst[1]}); "
             f"{f['runs_below_half_variety']} of {runs} preference runs below 0.5."
             + (f"  FID to the without-preference model (same numeral and seed): {min(f['fid_to_nopref'].values()):.0f}-"
-               f"{max(f['fid_to_nopref'].values()):.0f} ({min(f['fid_to_nopref'], key=f['fid_to_nopref'].get)} nearest); "
+               f"{max(f['fid_to_nopref'].values()):.0f} "
+               f"({min(f['fid_to_nopref'], key=f['fid_to_nopref'].get)} nearest); "
                f"its own two seeds lie {f['nopref_seed_fid']:.0f} apart." if f.get("fid_to_nopref") else ""))
 
 
@@ -144,7 +148,7 @@ def cost_line(f: dict) -> str:
         return "Cost: not recorded in these findings."
     parts = cpu.get("training_by_part", {})
     train = training_cpu_seconds(parts)
-    besides = cpu.get("groups_besides_training")  # recorded since 2026-12-19
+    besides = cpu.get("groups_besides_training")  # absent from older findings
     total = train + (besides or 0.0) + cpu.get("evaluation", 0.0) + cpu.get("report", 0.0)
     named = ", ".join(f"{k} {v:,.0f}" for k, v in named_parts(parts))
     groups = "" if besides is None else f"; {GROUPS_BESIDES} {besides:,.0f}"
@@ -164,18 +168,77 @@ def cost_line(f: dict) -> str:
     return line + "."
 
 
-def readme_text(path: str | Path) -> str:
-    f, by_numeral = load(path)
+def summary_text(f: dict, by_numeral: list[list[str]]) -> str:
     return "\n\n".join([claims_table(f, by_numeral), h_accuracy_line(f), rulers_line(f), cost_line(f)]) + "\n"
 
 
+def users_of(f: dict) -> list[str]:
+    return list(f["win_rate_vs_nopref"])
+
+
+def per_user_table(f: dict) -> str:
+    """One row per user: own-model win rate, survey grade, H's agreement, readability, variety."""
+    def cell(key, u):
+        v = (f.get(key) or {}).get(u)
+        return "" if v is None or v != v else f"{v:.2f}"
+
+    rows = ["| user | own-model win rate | survey | H agreement | H agreement, decided pairs | H on human digits | "
+            "readability (worst run) | variety (worst run) |", "|---|---|---|---|---|---|---|---|"]
+    for u in users_of(f):
+        rows.append(f"| {u} | {f['win_rate_vs_nopref'][u]:.2f} | {f['survey'].get(u, '')} | {cell('h_accuracy', u)} | "
+                    f"{cell('h_accuracy_decided', u)} | {cell('h_accuracy_human', u)} | "
+                    f"{cell('readability', u)} ({cell('readability_min', u)}) | "
+                    f"{cell('variety_vs_nopref', u)} ({cell('variety_vs_nopref_min', u)}) |")
+    if "readability" in f:
+        rows.append(f"| without preference | | | | | | {cell('readability', NOPREF)} "
+                    f"({cell('readability_min', NOPREF)}) | |")
+    return "\n".join(rows)
+
+
+def table3(f: dict) -> str:
+    """Table 3: FID against MNIST per user (rows) and numeral (columns), the smallest in bold."""
+    t3 = f["table3"]
+    nums = sorted({int(k.split("/")[1]) for k in t3})
+    names = [*users_of(f), NOPREF]
+    rows = ["| user | " + " | ".join(map(str, nums)) + " |", "|---|" + "---|" * len(nums)]
+    best = {d: min(names, key=lambda u: t3[f"{u}/{d}"]) for d in nums}
+    for u in names:
+        label = "without preference" if u == NOPREF else u
+        cells = [f"**{_fid(t3[f'{u}/{d}'])}**" if best[d] == u else _fid(t3[f"{u}/{d}"]) for d in nums]
+        rows.append(f"| {label} | " + " | ".join(cells) + " |")
+    return "\n".join(rows)
+
+
+def results_study():
+    """The ten-user study's page and blocks in ``results/`` (:mod:`studies.results`)."""
+    from studies.provenance import Study
+
+    def parts(data):
+        return data["findings"], data.get("divergence_by_numeral", [])
+
+    def page(data):
+        f, by = parts(data)
+        return "\n\n".join(["## Paper 000's claims", claims_table(f, by), h_accuracy_line(f), rulers_line(f),
+                             "## Per user", per_user_table(f),
+                             "## Table 3: FID against MNIST (smallest per numeral in bold)", table3(f),
+                             "## Cost", cost_line(f)]) + "\n"
+
+    def blocks(data):
+        f, by = parts(data)
+        return {"headline": "\n\n".join([claims_table(f, by), h_accuracy_line(f), rulers_line(f)]),
+                "cost": cost_line(f)}
+
+    return Study("ten_users", "Ten-user study (paper 000)", page, blocks,
+                 extra=lambda run: {"divergence_by_numeral": divergence_rows(run)}, figure="samples.png")
+
+
 def main(argv=None) -> None:
-    ap = Parser(prog="python -m studies.ten_users.readme", description=__doc__.split("\n\n")[0])
+    ap = Parser(prog="python -m studies.ten_users.summary", description=__doc__.split("\n\n")[0])
     ap.add_argument("findings", nargs="?", default="runs/ten_users",
                     help="a study's output folder or its findings.json (default runs/ten_users)")
     args = ap.parse_args(argv)
     with one_error_path(ap.prog, args.debug):
-        sys.stdout.write(readme_text(args.findings))
+        sys.stdout.write(summary_text(*load(args.findings)))
 
 
 if __name__ == "__main__":
