@@ -17,7 +17,9 @@ and its mu, the source (oracle / human / replay), the time, and (``hitl.digests`
 * ``prev`` and ``hash``: the row's hash covers the previous row's hash and its own content, and
   the log's ``head`` (in ``meta``) is the last row's hash.  :meth:`ComparisonLog.verify` (and
   ``python -m hitl.log verify LOG``) walks the chain and names the first row that was edited,
-  deleted, moved or cut off.
+  deleted, moved or cut off;
+* ``seal`` (in ``meta``): the head under a keyed MAC with this user's key (:func:`log_key`), so
+  that rows rewritten and re-chained by someone without the key are refused too.
 
 The log is created readable by its owner alone (0600; its folder, if created, 0700).  A file
 that is not a comparison log is refused untouched (not even switched to WAL).  A log of schema
@@ -38,8 +40,11 @@ Sources built on the log, each wrapping from outside (no source needs to know it
 """
 from __future__ import annotations
 
+import hashlib
+import hmac
 import json
 import os
+import secrets
 import sqlite3
 import sys
 import time
@@ -59,6 +64,39 @@ from sim.files import private_dir
 
 SCHEMA_VERSION = 2
 APPLICATION = "writing-lab comparison log"
+KEY_ENV = "WRITING_LAB_LOG_KEY"  # the file of the key that seals a log's head (default: log_key_path())
+
+
+def log_key_path() -> Path:
+    """Where the key that seals this user's logs lives: ``$WRITING_LAB_LOG_KEY``, else
+    ``~/.config/writing-lab/log.key`` (owner-only, created on first use)."""
+    return Path(os.environ.get(KEY_ENV) or Path.home() / ".config" / "writing-lab" / "log.key")
+
+
+def log_key(create: bool) -> bytes | None:
+    """This user's sealing key (32 random bytes); ``None`` where there is none and ``create`` is false."""
+    path = log_key_path()
+    try:
+        key = path.read_bytes()
+    except FileNotFoundError:
+        if not create:
+            return None
+        private_dir(path.parent)
+        try:
+            fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+            with os.fdopen(fd, "wb") as fh:
+                fh.write(secrets.token_bytes(32))
+        except FileExistsError:  # another process made it meanwhile
+            pass
+        key = path.read_bytes()
+    if len(key) < 16:
+        raise LogError(f"{path}: not a log key (fewer than 16 bytes); remove it to have a new one made")
+    return key
+
+
+def seal(key: bytes, log_id: str, head: str, rows: int) -> str:
+    """The keyed MAC of a log's head: HMAC-SHA256 over its id, head hash and row count."""
+    return hmac.new(key, f"{log_id}:{head}:{rows}".encode(), hashlib.sha256).hexdigest()
 
 _ANSWERS = """
 CREATE TABLE IF NOT EXISTS answers (
@@ -135,10 +173,12 @@ class LoggedAnswer:
 
 @dataclass(frozen=True)
 class Verified:
-    """What :meth:`ComparisonLog.verify` found: ``rows`` answers, chained up to ``head``."""
+    """What :meth:`ComparisonLog.verify` found: ``rows`` answers, chained up to ``head``;
+    ``seal``: how the head's keyed seal stood ("checked", or why it could not be)."""
 
     rows: int
     head: str
+    seal: str = "checked"
 
 
 def _traj_blob(t):
@@ -228,7 +268,8 @@ class ComparisonLog:
                     log_id = uuid.uuid4().hex
                     self.db.executemany("INSERT INTO meta VALUES (?, ?)", [
                         ("application", APPLICATION), ("schema_version", str(SCHEMA_VERSION)), ("log_id", log_id),
-                        ("head", genesis(log_id)), ("rows", "0")])
+                        ("head", genesis(log_id)), ("rows", "0"),
+                        ("seal", seal(log_key(create=True), log_id, genesis(log_id), 0))])
                 self.db.execute("COMMIT")
             except BaseException:
                 if self.db.in_transaction:
@@ -291,6 +332,9 @@ class ComparisonLog:
             yield self
             self.db.executemany("UPDATE meta SET value = ? WHERE key = ?",
                                 [(self._head, "head"), (str(self._rows), "rows")])
+            # the head sealed with this user's key: an edit re-hashed without the key shows
+            self.db.execute("INSERT OR REPLACE INTO meta VALUES ('seal', ?)",
+                            (seal(log_key(create=True), meta["log_id"], self._head, self._rows),))
             self.db.execute("COMMIT")
             self._settings_saved = True
         except sqlite3.Error as exc:
@@ -431,7 +475,7 @@ class ComparisonLog:
         return [r[0] for r in self.db.execute("SELECT user FROM answers GROUP BY user ORDER BY MIN(id)")]
 
     # -- verifying the chain --------------------------------------------------------------------
-    def verify(self) -> Verified:
+    def verify(self, seal: bool = True) -> Verified:
         """Walk the chain from the log's genesis: every row's images must match their digest,
         its answer its mu, its settings the settings table, its ``prev`` the hash of the row
         before and its hash its content; the last hash must be the log's head.  Raises
@@ -462,18 +506,32 @@ class ComparisonLog:
         if meta.get("head") != prev or meta.get("rows") != str(n):
             raise LogError(f"{self.path}: the chain ends after {n} rows but the log's head records "
                            f"{meta.get('rows')}: rows were deleted from its end")
-        return Verified(n, prev)
+        return Verified(n, prev, self._check_seal(meta, prev, n) if seal else "not checked (not asked)")
+
+    def _check_seal(self, meta: dict, head: str, rows: int) -> str:
+        """"checked", or why the seal could not be checked; raises where it does not match."""
+        if "seal" not in meta:
+            return "not sealed (written without a key)"
+        key = log_key(create=False)
+        if key is None:
+            return f"not checked: no key at {log_key_path()} (set {KEY_ENV} to the key of whoever wrote it)"
+        if not hmac.compare_digest(meta["seal"], seal(key, meta.get("log_id", ""), head, rows)):
+            raise LogError(f"{self.path}: its head's seal does not match the key at {log_key_path()}: its rows were "
+                           f"rewritten and re-chained without the key, or it was written with another key (set "
+                           f"{KEY_ENV} to that key's file)")
+        return "checked"
 
     # -- merging (logs written by workers on other machines) --------------------------------
     def merge(self, other: "ComparisonLog | str | Path", runs: Sequence[str] | None = None) -> int:
         """Copy the answers of another comparison log (all of them, or those of ``runs``) into
         this one, in one transaction, keeping their source, time and settings, chained here.
-        The other log is verified first.  An answer already here (same run, iteration and pair)
+        The other log's chain is verified first (its seal is another machine's key where a Ray
+        worker wrote it, so the seal is not asked).  An answer already here (same run, iteration and pair)
         is skipped if it is the same answer to the same images under the same settings; a
         different one raises :class:`LogError` and nothing is copied.  Returns the rows added."""
         src = other if isinstance(other, ComparisonLog) else ComparisonLog(other, create=False)
         try:
-            src.verify()
+            src.verify(seal=False)  # a worker's log on another machine is sealed with that machine's key
             sql, args = f"SELECT {', '.join(_STORED)} FROM answers", []
             if runs is not None:
                 runs = list(runs)
@@ -684,7 +742,7 @@ def main(argv=None) -> int:
         if args.command == "verify":
             with ComparisonLog(args.log, create=False) as log:
                 v = log.verify()
-            print(f"{args.log}: {v.rows} answers, the chain is intact (head {v.head})")
+            print(f"{args.log}: {v.rows} answers, the chain is intact (head {v.head}); seal {v.seal}")
         else:
             n, backup = migrate_v1(args.log)
             print(f"{args.log}: migrated {n} answers to schema version {SCHEMA_VERSION}: each is now bound to its "

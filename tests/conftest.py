@@ -9,6 +9,8 @@ import pytest
 HERE = os.path.dirname(__file__)
 # trained judges (classifiers) are cached in the repo's .cache unless the caller chose a folder
 os.environ.setdefault("WRITING_LAB_CACHE", os.path.join(HERE, "..", ".cache", "writing-lab"))
+# and the key that seals the tests' comparison logs there too, not in the user's ~/.config
+os.environ.setdefault("WRITING_LAB_LOG_KEY", os.path.join(HERE, "..", ".cache", "writing-lab", "log.key"))
 # one thread per process: on 2 shared cores, OpenMP's spinning threads slow small tensors ~10x
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 

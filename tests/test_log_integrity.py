@@ -348,3 +348,48 @@ def test_a_resumed_study_verifies_its_log_before_any_work(tmp_path, capsys):
         assert exc.value.code == 2 and len(err.strip().splitlines()) == 1, err
         assert says in err and "comparisons.sqlite: row " in err, err
         assert {p: p.stat().st_mtime_ns for p in files if p.exists()} == files
+
+
+def test_an_edit_rehashed_without_the_key_is_caught_by_the_seal(tmp_path, monkeypatch, capsys):
+    """Whoever can write the file and recompute SHA-256 can re-chain every row after an edit;
+    the head's keyed seal (the user's key, owner-only) still tells.  Without the key the chain
+    verifies and verify says the seal was not checked; with another key it is refused."""
+    from hitl.digests import CONTENT, genesis, row_hash
+
+    key = tmp_path / "keys" / "mine.key"
+    monkeypatch.setenv("WRITING_LAB_LOG_KEY", str(key))
+    path = _filled(tmp_path / "log.sqlite")
+    assert key.exists() and stat.S_IMODE(key.stat().st_mode) == 0o600
+    with ComparisonLog(path, create=False) as log:
+        assert log.verify().seal == "checked"
+    # the attack: flip an answer, then recompute every hash after it and the head
+    con = sqlite3.connect(path)
+    con.execute("UPDATE answers SET answer = 'right', mu = 0.0 WHERE id = 1")
+    log_id = dict(con.execute("SELECT key, value FROM meta").fetchall())["log_id"]
+    prev = genesis(log_id)
+    cols = ", ".join(CONTENT)
+    for r in con.execute(f"SELECT id, {cols} FROM answers ORDER BY id").fetchall():
+        h = row_hash(prev, dict(zip(CONTENT, r[1:])))
+        con.execute("UPDATE answers SET prev = ?, hash = ? WHERE id = ?", (prev, h, r[0]))
+        prev = h
+    con.execute("UPDATE meta SET value = ? WHERE key = 'head'", (prev,))
+    con.commit()
+    con.close()
+    with ComparisonLog(path, create=False) as log, pytest.raises(LogError, match="seal does not match the key"):
+        log.verify()
+    with pytest.raises(SystemExit) as exc:
+        main(["verify", str(path)])
+    assert exc.value.code == 2 and "rewritten and re-chained without the key" in capsys.readouterr().err
+    monkeypatch.setenv("WRITING_LAB_LOG_KEY", str(tmp_path / "keys" / "nobody.key"))  # no key here
+    with ComparisonLog(path, create=False) as log:
+        assert log.verify().seal.startswith("not checked: no key at")
+    assert main(["verify", str(path)]) == 0 and "seal not checked" in capsys.readouterr().out
+    other = tmp_path / "keys" / "other.key"
+    other.write_bytes(b"k" * 32)
+    monkeypatch.setenv("WRITING_LAB_LOG_KEY", str(other))
+    fresh = _filled(tmp_path / "fresh.sqlite")  # sealed with the other key: fine with it, refused with mine
+    with ComparisonLog(fresh, create=False) as log:
+        assert log.verify().seal == "checked"
+    monkeypatch.setenv("WRITING_LAB_LOG_KEY", str(key))
+    with ComparisonLog(fresh, create=False) as log, pytest.raises(LogError, match="written with another key"):
+        log.verify()
