@@ -29,6 +29,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from hitl.budget import check_budget
 from hitl.config import HitlConfig
 from hitl.feedback import check_user_name
 from hitl.log import ComparisonLog, LogError, ReplaySource
@@ -72,6 +73,7 @@ def check_options(args) -> tuple[HitlConfig, RunSpec]:
     """Every option checked before anything trains or asks."""
     check_sections(args.config, {"hitl"})
     cfg = resolve(HitlConfig, args, section="hitl")
+    check_budget(1, cfg, what="the session's training")
     if not 0 <= args.numeral <= 9:
         raise ConfigError(f"--numeral must be 0-9; got {args.numeral}")
     try:

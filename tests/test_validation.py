@@ -270,3 +270,25 @@ def test_a_damaged_group_result_is_one_line_naming_the_file(damage, capsys, tmp_
         (group / "result.json").write_text("{")
     line = refused(study, [*TINY, "--out", str(out)], capsys, "python -m studies.ten_users")
     assert str(group) in line and "to train the group again" in line, line
+
+
+@pytest.mark.parametrize("argv, says", [
+    (["--hitl-N", "100000000"], "would need about"),
+    (["--hitl-T", "99999999999999999999"], "days of CPU"),
+])
+def test_a_training_beyond_the_machine_is_refused_naming_its_estimate(argv, says, capsys, tmp_path):
+    line = study_refuses(argv, capsys, tmp_path, says)
+    assert "this machine has" in line or "more than 30 days is refused" in line, line
+
+
+def test_the_default_study_fits_the_budget():
+    from hitl.budget import check_budget
+    from hitl.config import HitlConfig
+
+    check_budget(110, HitlConfig(), at_once=2)  # the default: two groups of 110 runs side by side
+
+
+def test_a_session_beyond_the_machine_is_refused_before_the_terminal(capsys, tmp_path):
+    argv = ["--user", "Ada", "--numeral", "3", "--log", str(tmp_path / "a.sqlite"), "--T", "99999999999999999999"]
+    line = refused(ask, argv, capsys, "python -m hitl.ask")
+    assert "days of CPU" in line and not (tmp_path / "a.sqlite").exists()

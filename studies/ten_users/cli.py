@@ -16,6 +16,7 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
+from hitl.budget import check_budget
 from hitl.config import HitlConfig
 from hitl.runs import NOPREF
 from sim.config import ConfigError, add_dataclass_args, check_sections, load_file, resolve
@@ -25,7 +26,7 @@ from sim.progress import Phase, display_mode
 from studies.ten_users.config import StudyConfig, hitl_config
 from studies.ten_users.cost import memory_summary, peak_rss_bytes, training_cpu_seconds
 from studies.ten_users.evaluate import evaluate, evaluation_steps, load_results
-from studies.ten_users.plan import LOCK, LOG, plan_jobs, plan_runs
+from studies.ten_users.plan import LOCK, LOG, plan_jobs, plan_runs, split_groups
 from studies.ten_users.progress import StudyMonitor
 from studies.ten_users.report import report_steps, write_report
 from studies.ten_users.train import concurrent_groups, run_training
@@ -75,6 +76,9 @@ def check_study(study: StudyConfig, cfg: HitlConfig, users) -> None:
     if study.efficiency_users and study.efficiency_numerals and study.samples // 2 < cfg.N:
         raise ConfigError(f"--samples {study.samples}: the query-efficiency experiment shows N={cfg.N} images drawn "
                           f"from half the samples: samples must be >= {2 * cfg.N} (or --efficiency-users 0)")
+    groups = split_groups(plan_runs(study, names), study.groups)
+    at_once = len(groups) if study.ray else min(len(groups), study.workers)  # a Ray task per machine: bound each
+    check_budget(max(len(g) for g in groups), cfg, 1 if study.ray else at_once, "the study's training")
     if study.ray:
         from hitl.distributed import check_address, require_ray
 
