@@ -201,6 +201,12 @@ def _metavar(t) -> str:
 def resolve(cls, args: argparse.Namespace, section: str | None = None, prefix: str = "", base=None):
     """Defaults < config file (``args.config``, optional ``[section]``) < command line.  An
     error in the file names the file (and its table); one in an option names the option."""
+    return from_mapping(cls, given_values(cls, args, section, prefix), base=base)
+
+
+def given_values(cls, args: argparse.Namespace, section: str | None = None, prefix: str = "") -> dict[str, Any]:
+    """The fields of ``cls`` a person set, in the config file or on the command line (the latter
+    winning), as their types: what :func:`resolve` lays over the defaults."""
     mapping: dict[str, Any] = {}
     cfg_path = getattr(args, "config", None)
     if cfg_path:
@@ -221,4 +227,4 @@ def resolve(cls, args: argparse.Namespace, section: str | None = None, prefix: s
                 mapping[f.name] = _coerce(cls, f.name, v)
             except ConfigError as exc:
                 raise ConfigError(f"{option_name(f.name, prefix)}: {exc}") from None
-    return from_mapping(cls, mapping, base=base)
+    return mapping

@@ -292,3 +292,17 @@ def test_a_session_beyond_the_machine_is_refused_before_the_terminal(capsys, tmp
     argv = ["--user", "Ada", "--numeral", "3", "--log", str(tmp_path / "a.sqlite"), "--T", "99999999999999999999"]
     line = refused(ask, argv, capsys, "python -m hitl.ask")
     assert "days of CPU" in line and not (tmp_path / "a.sqlite").exists()
+
+
+def test_scale_and_an_explicit_t_or_h_are_refused_together(capsys, tmp_path):
+    line = study_refuses(["--scale", "0.5"], capsys, tmp_path, "--scale 0.5 sets T and H")  # TINY gives both
+    assert "--hitl-H and --hitl-T sets them too" in line
+
+
+def test_the_paper_and_a_contradicting_lever_are_refused_together(capsys):
+    from studies.strokes.gan import main as gan
+
+    with pytest.raises(SystemExit) as exc:
+        gan(["--paper", "true", "--kl-to-start", "0.5", "--types", "horizontal"])
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and "--paper true runs the papers' algorithm, which --kl-to-start 0.5 contradicts" in err

@@ -12,7 +12,7 @@ from dataclasses import asdict, dataclass
 from typing import ClassVar
 
 from hitl.strokes.adversarial import BASELINES, IMITATION_SCHEDULES, AdversarialHyper
-from sim.config import ConfigError, load_file, resolve
+from sim.config import ConfigError, given_values, load_file, option_name, resolve
 from sim.seeding import seed_error
 from sim.strokes.types import STROKE_NAMES, StrokeTypeError, resolve_types, stroke_type
 from sim.writers import WRITERS
@@ -212,7 +212,14 @@ def load_config(cls, args, section: str):
     """Defaults < config file (its ``[section]`` table if it has one, else its top level) < command line."""
     path = getattr(args, "config", None)
     tabled = bool(path) and isinstance(load_file(path).get(section), dict)
-    return resolve(cls, args, section if tabled else None)
+    cfg = resolve(cls, args, section if tabled else None)
+    if cfg.paper:  # the paper's algorithm and a lever of ours set beside it: say so, do not overwrite it
+        given = given_values(cls, args, section if tabled else None)
+        clash = [f"{option_name(k)} {v}" for k, v in given.items() if k in cls.PAPER and v != cls.PAPER[k]]
+        if clash:
+            raise ConfigError(f"--paper true runs the papers' algorithm, which {', '.join(clash)} contradicts: "
+                              "drop --paper to keep the lever, or the lever to run the paper")
+    return cfg
 
 
 def per_type_exceptions(types, value_for, default) -> list[str]:

@@ -19,7 +19,7 @@ from pathlib import Path
 from hitl.budget import check_budget
 from hitl.config import HitlConfig
 from hitl.runs import NOPREF
-from sim.config import ConfigError, add_dataclass_args, check_sections, load_file, resolve
+from sim.config import ConfigError, add_dataclass_args, check_sections, given_values, load_file, resolve
 from sim.errors import Parser, one_error_path
 from sim.files import Lock, remove_stale_temps, write_atomic
 from sim.progress import Phase, display_mode
@@ -179,6 +179,10 @@ def parse_configs(args) -> tuple[StudyConfig, HitlConfig]:
     check_sections(args.config, ("study", "hitl"))
     study = resolve(StudyConfig, args, section="study")
     base = resolve(HitlConfig, args, section="hitl", prefix="hitl-")
+    fixed = sorted(set(given_values(HitlConfig, args, section="hitl", prefix="hitl-")) & {"T", "H"})
+    if study.scale != 1.0 and fixed:  # --scale sets T and H from the paper's: one owner each
+        raise ConfigError(f"--scale {study.scale:g} sets T and H as that fraction of the paper's 800 and 500, and "
+                          f"{' and '.join(f'--hitl-{k}' for k in fixed)} sets them too: give one of the two")
     file_hitl = load_file(args.config).get("hitl", {}) if args.config else {}
     given = getattr(args, "hitl-writer", None) is not None or (isinstance(file_hitl, dict) and "writer" in file_hitl)
     if given and base.writer != study.writer:
