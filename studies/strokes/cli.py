@@ -158,7 +158,7 @@ def cli(argv, prog: str, doc: str, cls, section: str, run_study, summary_lines) 
     watch = Stopwatch()
     ap = Parser(prog=prog, description=doc.split("\n\n")[0], usage="%(prog)s [options]")
     ap.add_argument("--config", help=f"TOML/JSON file (top-level keys or a [{section}] table)")
-    add_dataclass_args(ap, cls)
+    add_dataclass_args(ap, cls, title="the learner and its levers")
     args = ap.parse_args(argv)
     try:
         cfg = load_config(cls, args, section)

@@ -83,6 +83,12 @@ class StrokeStudyConfig:
     paper: bool = False  # the papers' algorithm: every lever of ours off (overrides the settings above)
 
     PAPER_TYPES: ClassVar[tuple[str, ...]] = ()  # the study's paper's stroke types (each study sets them)
+    OPTION_GROUPS: ClassVar[dict[str, tuple[str, ...]]] = {
+        "data and judge": ("per_type", "n_eval", "data_seed", "judge_seed", "writer"),
+        "model selection and measures": ("select", "select_variety", "val_draws", "select_reference", "val_strokes",
+                                         "temperatures", "kept_draws", "evaluate_all", "checkpoints"),
+        "display, progress and scale-out (none of them changes a number)": ("progress", "workers"),
+    }
     # what ``paper`` sets (a study may add to it)
     PAPER: ClassVar[dict] = {"baseline": "none", "minibatch_kernels": 0, "diversity": 0.0, "direction": 0.0,
                              "ema": 0.0, "select": "final", "temperatures": "1",
