@@ -51,6 +51,31 @@ IMAGE = ("next", "image")
 PROGRESS_EVERY = 50  # iterations between progress lines when stderr is not a terminal
 
 
+def checkpoint_identity(cfg: HitlConfig, specs) -> str:
+    """What a checkpoint of Algorithm 2 is bound to: the settings and the runs."""
+    return json.dumps({"config": cfg.identity(), "specs": [asdict(s) for s in specs]}, sort_keys=True)
+
+
+def read_checkpoint(path: str | Path, identity: str) -> dict:
+    """A checkpoint's state, refused (``sim.files.Refused``, one line) unless it is one this code
+    reads, written under ``identity`` (:func:`checkpoint_identity`)."""
+    from sim.files import Refused
+
+    try:
+        state = torch.load(path, weights_only=True)
+        if not isinstance(state, dict) or not isinstance(state.get("identity"), str):
+            raise TypeError("not a checkpoint of Algorithm 2")
+    except OSError:
+        raise
+    except Exception as exc:  # torch refuses it (and would advise unsafe loading): say it in one line
+        raise Refused(f"{path} is not a checkpoint this code can read ({type(exc).__name__}); move it away "
+                      "or use another output folder") from None
+    if state["identity"] != identity:
+        raise Refused(f"{path} was written by a different configuration or set of runs; "
+                      "use another output folder or the same settings")
+    return state
+
+
 class Algorithm2:
     """R runs of Algorithm 2 trained together.  ``sources`` maps a user's name to its
     feedback source; with a ``log`` every answer is committed (and resumed from) there."""
@@ -327,7 +352,7 @@ class Algorithm2:
 
     # -- checkpoints ----------------------------------------------------------------------
     def _identity(self) -> str:
-        return json.dumps({"config": self.cfg.identity(), "specs": [asdict(s) for s in self.specs]}, sort_keys=True)
+        return checkpoint_identity(self.cfg, self.specs)
 
     def save_checkpoint(self, path: str | Path) -> None:
         import io
@@ -351,20 +376,7 @@ class Algorithm2:
         write_atomic(path, buffer.getvalue(), private=True)
 
     def load_checkpoint(self, path: str | Path) -> None:
-        from sim.files import Refused
-
-        try:
-            state = torch.load(path, weights_only=True)
-            if not isinstance(state, dict) or not isinstance(state.get("identity"), str):
-                raise TypeError("not a checkpoint of Algorithm 2")
-        except OSError:
-            raise
-        except Exception as exc:  # torch refuses it (and would advise unsafe loading): say it in one line
-            raise Refused(f"{path} is not a checkpoint this code can read ({type(exc).__name__}); move it away "
-                          "or use another output folder") from None
-        if state["identity"] != self._identity():
-            raise Refused(f"{path} was written by a different configuration or set of runs; "
-                          "use another output folder or the same settings")
+        state = read_checkpoint(path, self._identity())
         self.G.load_state_dict(state["G"])
         self.D.load_state_dict(state["D"])
         self.opt_G.load_state_dict(state["opt_G"])

@@ -306,3 +306,23 @@ def test_the_paper_and_a_contradicting_lever_are_refused_together(capsys):
         gan(["--paper", "true", "--kl-to-start", "0.5", "--types", "horizontal"])
     err = capsys.readouterr().err
     assert exc.value.code == 2 and "--paper true runs the papers' algorithm, which --kl-to-start 0.5 contradicts" in err
+
+
+def test_a_bad_checkpoint_is_refused_before_any_group_trains(capsys, tmp_path):
+    """Every untrained group's checkpoint is read before the first group trains: a good one
+    resumes; a damaged one is refused in one line naming it, while the other group is untouched."""
+    out = tmp_path / "out"
+    argv = [*TINY, "--seeds", "0,1", "--groups", "2", "--workers", "1", "--out", str(out)]
+    study(argv)
+    groups = sorted((out / "work").glob("group*"))
+    assert len(groups) == 2 and all((g / "checkpoint.pt").exists() for g in groups)
+    for g in groups:  # both untrained again, their checkpoints kept: the study resumes from them
+        (g / "result.json").unlink()
+    study(argv)
+    capsys.readouterr()
+    for g in groups:
+        (g / "result.json").unlink()
+    (groups[1] / "checkpoint.pt").write_bytes(b"not a checkpoint")
+    line = refused(study, argv, capsys, "python -m studies.ten_users")
+    assert f"{groups[1] / 'checkpoint.pt'} is not a checkpoint this code can read" in line, line
+    assert not (groups[0] / "result.json").exists()  # group 0 did not train first

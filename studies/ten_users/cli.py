@@ -29,7 +29,7 @@ from studies.ten_users.evaluate import evaluate, evaluation_steps, load_results
 from studies.ten_users.plan import LOCK, LOG, plan_jobs, plan_runs, split_groups
 from studies.ten_users.progress import StudyMonitor
 from studies.ten_users.report import report_steps, write_report
-from studies.ten_users.train import concurrent_groups, run_training
+from studies.ten_users.train import check_checkpoints, concurrent_groups, run_training
 
 # options of the study that do not change its numbers (left out of its identity)
 _NOT_IDENTITY = ("workers", "progress", "quiet", "progress_every", "logger", "log_every", "ray", "out")
@@ -138,6 +138,7 @@ def run_study(study: StudyConfig, base: HitlConfig | None = None) -> dict:
         # it reads what the computation writes and changes no number
         mode = display_mode(quiet=not study.shows_progress())
         jobs = plan_jobs(study, cfg, runs, out, json.dumps(settings))
+        check_checkpoints(jobs)  # every group's, before any group trains
         t0 = time.time()
         with StudyMonitor(jobs, concurrent_groups(study, jobs), mode, study.progress_every):
             dirs = run_training(study, jobs)

@@ -245,6 +245,17 @@ def concurrent_groups(study: StudyConfig, jobs: list[GroupJob]) -> int:
     return len(jobs) if study.ray else min(len(jobs), study.workers)
 
 
+def check_checkpoints(jobs: list[GroupJob]) -> None:
+    """Every untrained group's checkpoint, read before any group trains: one that is not a
+    checkpoint, or of other settings, is refused in one line before the others spend their time."""
+    from hitl.train import checkpoint_identity, read_checkpoint
+
+    for job in jobs:
+        path = Path(job.dir) / "checkpoint.pt"
+        if path.exists() and not (Path(job.dir) / RESULT).exists():
+            read_checkpoint(path, checkpoint_identity(job.hitl, job.specs))
+
+
 def run_training(study: StudyConfig, jobs: list[GroupJob]) -> list[Path]:
     """Train every group: in this process (a person at the terminal, Ray arm workers, one
     worker), as Ray tasks (``--ray``), or in ``workers`` spawned processes that die with this one."""
