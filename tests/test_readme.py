@@ -64,3 +64,35 @@ def test_every_command_the_readme_shows_parses(monkeypatch):
             assert got.args[0] == [], (module, got.args[0])
         else:
             raise AssertionError(f"{module}: main did not parse {argv}")
+
+
+def test_every_option_the_docs_show_is_an_option_of_its_command(monkeypatch):
+    """The commands of docs/*.md name real options (a synopsis's ``[--x X]`` and a command shown
+    without its required options count too: only unknown options fail)."""
+    import argparse
+
+    class Parsed(Exception):
+        pass
+
+    def parse(self, args=None, namespace=None):
+        _, unknown = self.parse_known_args([a.strip("[]") for a in (args or [])], namespace)
+        raise Parsed([u for u in unknown if u.startswith("--")])
+
+    monkeypatch.setattr(argparse.ArgumentParser, "parse_args", parse)
+    checked = 0
+    for page in sorted((ROOT / "docs").glob("*.md")):
+        text = re.sub(r"\\\n\s*", " ", page.read_text())
+        shown = re.findall(r"^\s*python -m ([\w.]+)([^#\n`]*)", text, re.M)
+        shown += re.findall(r"`python -m ([\w.]+)([^`]*)`", text)
+        for module, rest in shown:
+            if module == "pytest" or "--" not in rest:
+                continue
+            argv = [a for a in rest.replace("&&", " ").split() if "|" not in a]
+            try:
+                main_of(module)(argv)
+            except Parsed as got:
+                assert got.args[0] == [], (page.name, module, got.args[0])
+                checked += 1
+            except SystemExit:  # a synopsis without an option's value, or a required one left out
+                pass
+    assert checked >= 20, checked
