@@ -87,6 +87,23 @@ class Locked(UserError):
     """Another process holds the lock."""
 
 
+def read_json_object(path: str | Path, what: str) -> dict:
+    """A JSON file that holds an object, or a :class:`UserError` naming the file and saying it is
+    not ``what`` (missing, not JSON, not an object)."""
+    import json
+
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise UserError(f"{path}: no such file ({what} was expected there)") from None
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        raise UserError(f"{path}: not {what} (not JSON)") from None
+    if not isinstance(data, dict):
+        raise UserError(f"{path}: not {what} (not a JSON object)")
+    return data
+
+
 class Refused(UserError, ValueError):
     """A file the lab will not use as it is: e.g. a checkpoint of other settings, or one that
     is not a checkpoint at all (told as one line naming it and what to do)."""

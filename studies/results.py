@@ -32,6 +32,7 @@ import shutil
 from pathlib import Path
 
 from sim.errors import Parser, UserError, one_error_path
+from sim.files import read_json_object
 from studies.provenance import ROOT, STAMP, Study
 BLOCK = re.compile(r"(<!-- generated: (?P<key>[\w/-]+) -->\n)(?P<body>.*?)(<!-- /generated -->)", re.S)
 
@@ -61,15 +62,7 @@ def studies() -> dict[str, Study]:
 
 
 def load_data(path: Path) -> dict:
-    try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise UserError(f"{path}: no such file") from None
-    except (json.JSONDecodeError, UnicodeDecodeError):
-        raise UserError(f"{path}: not JSON") from None
-    if not isinstance(data, dict):
-        raise UserError(f"{path}: not a results data file (not a JSON object)")
-    return data
+    return read_json_object(path, "a results data file")
 
 
 def study_page(study: Study, data: dict, root: Path) -> str:

@@ -7,13 +7,13 @@ page in ``results/`` and the README's headline (``studies.results``), and print 
 from __future__ import annotations
 
 import csv
-import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
 from sim.errors import Parser, UserError, one_error_path
+from sim.files import read_json_object
 from studies.ten_users.cost import GROUPS_BESIDES, human_bytes, named_parts, training_cpu_seconds
 
 NOPREF = "nopref"
@@ -32,12 +32,7 @@ def load(path: str | Path) -> tuple[dict, list[list[str]]]:
     """A run's findings and its per-numeral divergence rows (``[]`` where the CSV is missing)."""
     p = Path(path)
     p = p / "findings.json" if p.is_dir() else p
-    try:
-        findings = json.loads(p.read_text())
-    except FileNotFoundError:
-        raise UserError(f"{p}: no such file (give a study's output folder or its findings.json)") from None
-    except (json.JSONDecodeError, UnicodeDecodeError):
-        raise UserError(f"{p}: not a study's findings (not JSON)") from None
+    findings = read_json_object(p, "a study's findings (give a study's output folder or its findings.json)")
     for key in ("table3", "win_rate_vs_nopref", "inter_user_fid", "survey"):
         if key not in findings:
             raise UserError(f"{p}: not a ten-user study's findings (no {key!r})")
