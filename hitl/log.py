@@ -73,9 +73,14 @@ def log_key_path() -> Path:
     return Path(os.environ.get(KEY_ENV) or Path.home() / ".config" / "writing-lab" / "log.key")
 
 
+_KEYS: dict[Path, bytes] = {}  # read once per process and path: every commit seals with it
+
+
 def log_key(create: bool) -> bytes | None:
     """This user's sealing key (32 random bytes); ``None`` where there is none and ``create`` is false."""
     path = log_key_path()
+    if path in _KEYS:
+        return _KEYS[path]
     try:
         key = path.read_bytes()
     except FileNotFoundError:
@@ -91,6 +96,7 @@ def log_key(create: bool) -> bytes | None:
         key = path.read_bytes()
     if len(key) < 16:
         raise LogError(f"{path}: not a log key (fewer than 16 bytes); remove it to have a new one made")
+    _KEYS[path] = key
     return key
 
 

@@ -77,8 +77,8 @@ def check_study(study: StudyConfig, cfg: HitlConfig, users) -> None:
         raise ConfigError(f"--samples {study.samples}: the query-efficiency experiment shows N={cfg.N} images drawn "
                           f"from half the samples: samples must be >= {2 * cfg.N} (or --efficiency-users 0)")
     groups = split_groups(plan_runs(study, names), study.groups)
-    at_once = len(groups) if study.ray else min(len(groups), study.workers)  # a Ray task per machine: bound each
-    check_budget(max(len(g) for g in groups), cfg, 1 if study.ray else at_once, "the study's training")
+    at_once = 1 if study.ray else concurrent_groups(study, groups)  # with Ray, a group per machine: bound each
+    check_budget(max(len(g) for g in groups), cfg, at_once, "the study's training")
     if study.ray:
         from hitl.distributed import check_address, require_ray
 

@@ -232,14 +232,14 @@ def die_with_parent(parent: int) -> None:
         os._exit(1)
 
 
-def in_this_process(study: StudyConfig, jobs: list[GroupJob]) -> bool:
+def in_this_process(study: StudyConfig, jobs: list) -> bool:
     """Whether the groups train here, one after another (a person at the terminal, Ray arm
     workers, one worker or one group)."""
     return bool(study.arm_workers or study.human_list() or (not study.ray and (len(jobs) == 1 or study.workers == 1)))
 
 
-def concurrent_groups(study: StudyConfig, jobs: list[GroupJob]) -> int:
-    """How many groups train at once (as :func:`run_training` runs them)."""
+def concurrent_groups(study: StudyConfig, jobs: list) -> int:
+    """How many of ``jobs`` (groups, planned or not) train at once (as :func:`run_training` runs them)."""
     if in_this_process(study, jobs):
         return 1
     return len(jobs) if study.ray else min(len(jobs), study.workers)
